@@ -1,0 +1,5 @@
+"""``python -m ax12lab``."""
+
+from ax12lab.cli import main
+
+main()

@@ -1,0 +1,70 @@
+"""What every command shares: one-line errors with exit code 2, JSON output."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ax12lab.recording import dumps
+
+#: Exit code for bad input (the same as click's usage errors).
+EXIT_BAD_INPUT = 2
+
+
+class CliError(click.ClickException):
+    """A clear one-line error: ``error: <what was wrong>; <what to do>``; exit 2."""
+
+    exit_code = EXIT_BAD_INPUT
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True)
+
+
+def emit_json(obj: Any) -> None:
+    """Print ``obj`` as JSON on stdout (numpy values converted; NaN -> null)."""
+    click.echo(dumps(_nan_to_none(obj), indent=2))
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
+def load_params(path: str | Path | None) -> Any:
+    """``--params FILE.json`` or the paper's parameters; bad files are a CliError."""
+    from ax12lab.model import ParamsError, ServoParams
+
+    if path is None:
+        return ServoParams.paper()
+    try:
+        return ServoParams.load(path)
+    except ParamsError as exc:
+        raise CliError(str(exc)) from exc
+
+
+params_option = click.option(
+    "--params",
+    "params_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="FILE.json",
+    help="Servo parameters saved by `identify ... --save` (default: the paper's).",
+)
+
+json_option = click.option(
+    "--json", "as_json", is_flag=True, help="Print machine-readable JSON on stdout instead."
+)
+
+
+def stderr_is_tty() -> bool:
+    """True when progress bars should be drawn."""
+    return sys.stderr.isatty()

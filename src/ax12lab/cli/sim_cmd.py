@@ -1,0 +1,14 @@
+"""``ax12lab sim``: the simulated AX-12 bus and simulated recordings."""
+
+from __future__ import annotations
+
+import click
+
+from ax12lab.cli._lazy import LazyGroup
+
+SIM_COMMANDS: dict[str, str] = {}
+
+
+@click.group(cls=LazyGroup, lazy=SIM_COMMANDS)
+def sim() -> None:
+    """The simulated AX-12: serve it on a pseudo-terminal, or record experiments from it."""
