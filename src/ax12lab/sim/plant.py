@@ -152,9 +152,11 @@ def _advance(
                 e = spq - qm
                 de = (e - eprev[i]) / dt
                 eprev[i] = e
-                if (margin_cw[i] > 0.0 or margin_ccw[i] > 0.0) and -margin_cw[i] <= e <= margin_ccw[
-                    i
-                ]:
+                # 1e-9 rad of slack: e and the margins are whole counts times
+                # the resolution, and an error equal to the margin is inside.
+                lo = -margin_cw[i] - 1e-9
+                hi = margin_ccw[i] + 1e-9
+                if (margin_cw[i] > 0.0 or margin_ccw[i] > 0.0) and lo <= e <= hi:
                     v = 0.0
                 else:
                     v = kp[i] * e + kd[i] * de

@@ -1,0 +1,176 @@
+"""The sampled-data plant: exactness, quantisation grids, saturation, vectorisation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ax12lab.model import ServoParams
+from ax12lab.sim.plant import (
+    MODE_OFF,
+    MODE_POSITION,
+    MODE_VOLTAGE,
+    ServoPlant,
+    simulate_position_step,
+    simulate_voltage_step,
+)
+
+PAPER = ServoParams.paper()
+
+
+def test_open_loop_8v_step_matches_equation_7_at_every_tick() -> None:
+    traj = simulate_voltage_step(PAPER, 8.0, 0.5, quantize=False, q0=0.0)
+    a = PAPER.B / PAPER.A
+    w_exact = 8.0 / PAPER.B * (1.0 - np.exp(-a * traj.t))
+    q_exact = 8.0 / PAPER.B * (traj.t - (1.0 - np.exp(-a * traj.t)) / a)
+    assert len(traj.t) == 500
+    np.testing.assert_allclose(traj.w[:, 0], w_exact, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.q[:, 0], q_exact, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.v, 8.0)
+
+
+def test_quantised_run_stays_on_the_position_and_pwm_grids() -> None:
+    traj = simulate_position_step(PAPER, math.radians(40.0), 0.4, q0=math.radians(100.0))
+    res = PAPER.position_resolution_rad
+    counts = traj.q_meas[:, 0] / res
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    assert res == pytest.approx(math.radians(0.2933), abs=1e-6)
+    assert np.all(np.abs(traj.v) <= PAPER.supply_v + 1e-12)
+    levels = traj.v[:, 0] / PAPER.supply_v * PAPER.pwm_levels
+    np.testing.assert_allclose(levels, np.round(levels), atol=1e-9)
+    assert len(np.unique(np.round(levels))) > 10
+
+
+def test_small_closed_loop_step_settles_within_one_count() -> None:
+    target = math.radians(3.0)
+    traj = simulate_position_step(PAPER, target, 1.0, q0=0.0)
+    res = PAPER.position_resolution_rad
+    final = traj.q_meas[-200:, 0]
+    assert np.all(np.abs(final - target) <= res + 1e-12)
+    assert np.all(np.abs(traj.q[-200:, 0] - target) <= 1.5 * res)
+
+
+def test_ten_degree_step_saturates_on_the_first_tick() -> None:
+    traj = simulate_position_step(PAPER, math.radians(10.0), 0.1, q0=0.0)
+    assert traj.v[0, 0] == pytest.approx(PAPER.supply_v)
+    small = simulate_position_step(PAPER, math.radians(10.0), 0.1, q0=math.radians(9.0))
+    assert 0 < small.v[1, 0] < PAPER.supply_v
+
+
+def test_torque_limit_scales_the_saturation() -> None:
+    plant = ServoPlant(PAPER, q0=0.0)
+    plant.torque_limit[:] = 0.5
+    plant.goal[:] = math.radians(60.0)
+    traj = plant.step(50, record=True)
+    assert traj is not None
+    assert traj.v.max() == pytest.approx(PAPER.supply_v * 0.5, abs=PAPER.supply_v / 1023)
+
+
+def test_vectorised_servos_equal_single_runs() -> None:
+    params = [
+        PAPER,
+        PAPER.replace(A=0.05, B=1.2, kp=60.0, kd=0.2),
+        PAPER.replace(coulomb_v=0.8),
+    ]
+    goals = np.radians([20.0, 160.0, 250.0])
+    starts = np.radians([10.0, 150.0, 240.0])
+    multi = ServoPlant(params, q0=starts)
+    multi.goal[:] = goals
+    multi.moving_speed[1] = 2.0
+    multi.margin_ccw[2] = multi.margin_cw[2] = 2 * PAPER.position_resolution_rad
+    m = multi.step(700, record=True)
+    for i, p in enumerate(params):
+        single = ServoPlant(p, q0=starts[i])
+        single.goal[:] = goals[i]
+        single.moving_speed[:] = multi.moving_speed[i]
+        single.margin_ccw[:] = multi.margin_ccw[i]
+        single.margin_cw[:] = multi.margin_cw[i]
+        s = single.step(700, record=True)
+        np.testing.assert_array_equal(m.q[:, i], s.q[:, 0])
+        np.testing.assert_array_equal(m.v[:, i], s.v[:, 0])
+
+
+def test_many_short_steps_equal_one_long_step() -> None:
+    a = ServoPlant(PAPER, q0=0.5)
+    b = ServoPlant(PAPER, q0=0.5)
+    a.goal[:] = b.goal[:] = 1.0
+    a.step(300)
+    for _ in range(300):
+        b.step(1)
+    assert a.q[0] == b.q[0] and a.w[0] == b.w[0]
+    assert a.time == pytest.approx(0.3)
+
+
+def test_moving_speed_limits_the_setpoint_rate() -> None:
+    plant = ServoPlant(PAPER, q0=math.radians(100.0))
+    speed = 1.0  # rad/s
+    plant.moving_speed[:] = speed
+    plant.goal[:] = math.radians(200.0)
+    plant.step(500)
+    assert plant.setpoint[0] == pytest.approx(math.radians(100.0) + 0.5 * speed, abs=1e-9)
+    # The shaft follows the ramp within a few counts.
+    assert abs(plant.q[0] - plant.setpoint[0]) < 10 * PAPER.position_resolution_rad
+
+
+def test_compliance_margin_is_a_deadband() -> None:
+    res = PAPER.position_resolution_rad
+    plant = ServoPlant(PAPER, q0=math.radians(150.0))
+    plant.margin_cw[:] = plant.margin_ccw[:] = 4 * res
+    plant.goal[:] = math.radians(150.0) + 3 * res
+    traj = plant.step(100, record=True)
+    assert traj is not None
+    assert np.all(traj.v == 0.0)
+    plant.goal[:] = math.radians(150.0) + 6 * res
+    traj = plant.step(100, record=True)
+    assert traj is not None
+    assert traj.v[0, 0] > 0
+
+
+def test_coulomb_friction_sticks_below_breakaway_and_is_exact_above() -> None:
+    p = PAPER.replace(coulomb_v=1.0)
+    plant = ServoPlant(p, q0=1.0, quantize=False)
+    plant.mode[:] = MODE_VOLTAGE
+    plant.voltage[:] = 0.9
+    plant.step(100)
+    assert plant.q[0] == 1.0 and plant.w[0] == 0.0
+    # Above breakaway the motion is that of A w' + B w = v - fc, exactly.
+    traj = simulate_voltage_step(p, 5.0, 0.2, quantize=False, q0=0.0)
+    w_exact = 4.0 / p.B * (1.0 - np.exp(-p.B / p.A * traj.t))
+    np.testing.assert_allclose(traj.w[:, 0], w_exact, atol=1e-9)
+    # Switching the voltage off, friction brings the shaft to rest for good.
+    plant = ServoPlant(p, q0=0.0, quantize=False)
+    plant.mode[:] = MODE_VOLTAGE
+    plant.voltage[:] = 6.0
+    plant.step(200)
+    plant.voltage[:] = 0.0
+    plant.step(300)
+    assert plant.w[0] == 0.0
+    rest = plant.q[0]
+    plant.step(100)
+    assert plant.q[0] == rest
+
+
+def test_torque_off_coasts_to_rest() -> None:
+    plant = ServoPlant(PAPER, q0=1.0)
+    plant.mode[:] = MODE_VOLTAGE
+    plant.voltage[:] = 8.0
+    plant.step(100)
+    plant.mode[:] = MODE_OFF
+    traj = plant.step(400, record=True)
+    assert traj is not None
+    assert np.all(traj.v == 0.0)
+    assert abs(plant.w[0]) < 1e-3
+    plant.mode[:] = MODE_POSITION
+    assert plant.mode[0] == MODE_POSITION
+
+
+def test_goal_outside_the_range_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"outside the servo's range 0\.\.5\.2360 rad"):
+        simulate_position_step(PAPER, math.radians(301.0), 0.1)
+
+
+def test_params_with_different_control_rates_cannot_share_a_plant() -> None:
+    with pytest.raises(ValueError, match="one control rate"):
+        ServoPlant([PAPER, PAPER.replace(control_rate_hz=500.0)])
