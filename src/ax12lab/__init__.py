@@ -14,6 +14,7 @@ the protocol edge.
 """
 
 from ax12lab.model import ServoParams
+from ax12lab.servo import AX12, Bus
 
-__all__ = ["ServoParams"]
+__all__ = ["AX12", "Bus", "ServoParams"]
 __version__ = "0.1.0"

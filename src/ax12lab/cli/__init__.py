@@ -18,7 +18,14 @@ from ax12lab.cli._lazy import LazyGroup
 
 COMMANDS = {
     "model": "ax12lab.cli.model_cmd:model",
+    "reproduce": "ax12lab.cli.reproduce_cmd:reproduce",
+    "scan": "ax12lab.cli.bus_cmd:scan",
+    "read": "ax12lab.cli.bus_cmd:read",
+    "write": "ax12lab.cli.bus_cmd:write",
+    "registers": "ax12lab.cli.bus_cmd:registers",
     "sim": "ax12lab.cli.sim_cmd:sim",
+    "identify": "ax12lab.cli.identify_cmd:identify",
+    "track": "ax12lab.cli.track_cmd:track",
 }
 
 

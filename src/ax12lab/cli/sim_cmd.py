@@ -6,7 +6,10 @@ import click
 
 from ax12lab.cli._lazy import LazyGroup
 
-SIM_COMMANDS: dict[str, str] = {}
+SIM_COMMANDS: dict[str, str] = {
+    "serve": "ax12lab.cli.serve_cmd:serve",
+    "record": "ax12lab.cli.record_cmd:record",
+}
 
 
 @click.group(cls=LazyGroup, lazy=SIM_COMMANDS)

@@ -1,0 +1,43 @@
+"""PC-side control: references, controllers, the periodic loop, metrics.
+
+>>> from ax12lab.control import run_tracking  # doctest: +SKIP
+>>> run_tracking("preview").metrics["phase_lag_deg"]  # doctest: +SKIP
+
+Modules: :mod:`~ax12lab.control.reference` (trajectories with analytic
+derivatives), :mod:`~ax12lab.control.controllers` (``Internal``,
+``Feedforward``, ``Preview``), :mod:`~ax12lab.control.channels` (the loop's
+view of a servo over a bus, the Zigbee relay or a bare plant),
+:mod:`~ax12lab.control.loop` (the periodic loop and its recording),
+:mod:`~ax12lab.control.metrics` and :mod:`~ax12lab.control.tracking`
+(``run_tracking``: one Fig. 6 run as a function call).
+"""
+
+from ax12lab.control.controllers import (
+    CONTROLLER_NAMES,
+    Controller,
+    Feedforward,
+    Internal,
+    Preview,
+    make_controller,
+)
+from ax12lab.control.metrics import fit_sine, period_stats, tracking_metrics
+from ax12lab.control.reference import Harmonics, Reference, Sine
+from ax12lab.control.tracking import TrackingResult, open_channel, run_tracking
+
+__all__ = [
+    "CONTROLLER_NAMES",
+    "Controller",
+    "Feedforward",
+    "Harmonics",
+    "Internal",
+    "Preview",
+    "Reference",
+    "Sine",
+    "TrackingResult",
+    "fit_sine",
+    "make_controller",
+    "open_channel",
+    "period_stats",
+    "run_tracking",
+    "tracking_metrics",
+]

@@ -1,0 +1,184 @@
+"""Bus round trips: ax12lab's ``Bus`` against the official ``dynamixel_sdk``, side by side.
+
+Both clients talk to the same responder over the same real pseudo-terminal,
+in the same run, taking turns (ax12lab, SDK, ax12lab, SDK, ...). The
+responder (``tests/pty_responder.py``) runs in its own process, so only the
+client's CPU time is counted (``time.process_time`` of this process; both
+clients are single-threaded).
+
+Measured per client:
+
+- ``round_trips_per_s``: READ of present_position (2 bytes), reply parsed;
+- ``cpu_us_per_round_trip``: CPU time of the client per round trip, us;
+- for a servo that is absent: the time and CPU one unanswered PING costs.
+
+Goal (issue 3): throughput >= the SDK's, CPU per round trip <= 1/3 of the SDK's.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import time
+import tty
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RESPONDER = ROOT / "tests" / "pty_responder.py"
+SERVO_ID = 1
+ABSENT_ID = 7
+LAT = 0.1
+ADDR_PRESENT_POSITION = 36
+
+
+class _PtyServer:
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.proc = subprocess.Popen(
+            [sys.executable, str(RESPONDER), "--fd", str(self.master), "--ids", str(SERVO_ID)],
+            pass_fds=(self.master,),
+        )
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=5)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def _time_loop(fn: Any, n: int) -> tuple[float, float, int]:
+    """(round trips per second, CPU us per round trip, failures) of ``n`` calls."""
+    failures = 0
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(n):
+        if not fn():
+            failures += 1
+    t1, c1 = time.perf_counter(), time.process_time()
+    return n / (t1 - t0), (c1 - c0) / n * 1e6, failures
+
+
+def _ax12lab_client(path: str) -> tuple[Any, Any, Any]:
+    from ax12lab.bus import Bus
+    from ax12lab.errors import BusTimeout
+    from ax12lab.link.serial_link import SerialLink
+
+    bus = Bus(SerialLink(path, 1_000_000), latency_s=LAT)
+    assert bus.read(SERVO_ID, "present_position") == 512
+
+    def read() -> bool:
+        try:
+            return bus.read(SERVO_ID, "present_position") == 512
+        except BusTimeout:  # a scheduling hiccup beyond latency_s on a loaded machine
+            return False
+
+    # Absent servo: the default timeout budget for an adapter of unknown latency
+    # (16 ms, the FTDI default), as `Bus.open` would use on a real port.
+    absent_bus = Bus(bus.link, owns_link=False, auto_probe=False)
+
+    def ping_absent() -> bool:
+        try:
+            absent_bus.ping(ABSENT_ID)
+        except BusTimeout:
+            return True
+        raise RuntimeError("the absent servo answered")
+
+    return bus, read, ping_absent
+
+
+def _sdk_client(path: str) -> tuple[Any, Any, Any]:
+    import dynamixel_sdk as sdk
+
+    port = sdk.PortHandler(path)
+    if not port.openPort() or not port.setBaudRate(1_000_000):
+        raise RuntimeError(f"dynamixel_sdk could not open {path}")
+    ph = sdk.PacketHandler(1.0)
+    value, result, error = ph.read2ByteTxRx(port, SERVO_ID, ADDR_PRESENT_POSITION)
+    assert result == sdk.COMM_SUCCESS and value == 512, (value, result, error)
+
+    def read() -> bool:
+        value, res, _err = ph.read2ByteTxRx(port, SERVO_ID, ADDR_PRESENT_POSITION)
+        return res == sdk.COMM_SUCCESS and value == 512
+
+    def ping_absent() -> bool:
+        _model, res, _err = ph.ping(port, ABSENT_ID)
+        if res != sdk.COMM_RX_TIMEOUT:
+            raise RuntimeError(f"dynamixel_sdk absent ping gave {ph.getTxRxResult(res)}")
+        return True
+
+    return port, read, ping_absent
+
+
+def run(args: Any) -> list[dict[str, Any]]:
+    quick = bool(getattr(args, "quick", False))
+    n_reads = 300 if quick else 1000
+    rounds = 4 if quick else 20
+    n_absent = 3 if quick else 10
+    server = _PtyServer()
+    try:
+        time.sleep(0.2)  # let the responder start
+        names = ("ax12lab", "dynamixel_sdk")
+        clients = {
+            "ax12lab": _ax12lab_client(server.path),
+            "dynamixel_sdk": _sdk_client(server.path),
+        }
+        res: dict[str, dict[str, list[float]]] = {
+            n: {"rt": [], "cpu": [], "fail": [], "absent_ms": [], "absent_cpu_ms": []}
+            for n in names
+        }
+        for r in range(rounds):
+            # Short alternating rounds, order swapped every round: both clients see
+            # the same machine load, so the per-round ratios are paired.
+            for name in names if r % 2 == 0 else names[::-1]:
+                read = clients[name][1]
+                for _ in range(20):  # warm-up
+                    read()
+                rt, cpu, fail = _time_loop(read, n_reads)
+                res[name]["rt"].append(rt)
+                res[name]["cpu"].append(cpu)
+                res[name]["fail"].append(fail)
+        for name in names:
+            rate, cpu, _fail = _time_loop(clients[name][2], n_absent)
+            res[name]["absent_ms"].append(1e3 / rate)
+            res[name]["absent_cpu_ms"].append(cpu / 1e3)
+        for handle, _r, _p in clients.values():
+            (handle.close if hasattr(handle, "close") else handle.closePort)()
+    finally:
+        server.close()
+
+    ours, sdk = res["ax12lab"], res["dynamixel_sdk"]
+    rt_ratio = statistics.median(a / b for a, b in zip(ours["rt"], sdk["rt"], strict=True))
+    cpu_ratio = statistics.median(a / b for a, b in zip(ours["cpu"], sdk["cpu"], strict=True))
+    rows: list[dict[str, Any]] = []
+    for name in names:
+        m = res[name]
+        rows.append(
+            {
+                "name": name,
+                "round_trips_per_s": statistics.median(m["rt"]),
+                "cpu_us_per_round_trip": statistics.median(m["cpu"]),
+                "best_round_trips_per_s": max(m["rt"]),
+                "best_cpu_us_per_round_trip": min(m["cpu"]),
+                "absent_ping_ms": m["absent_ms"][0],
+                "absent_ping_cpu_ms": m["absent_cpu_ms"][0],
+                "failed_reads": int(sum(m["fail"])),
+                "reads_per_round": n_reads,
+                "rounds": rounds,
+            }
+        )
+    rows.append(
+        {
+            "name": "ratio ax12lab/sdk",
+            "throughput_ratio": rt_ratio,
+            "cpu_ratio": cpu_ratio,
+            "throughput_at_least_sdk": rt_ratio >= 1.0,
+            "cpu_at_most_third_of_sdk": cpu_ratio <= 1 / 3,
+            "statistic": "median over rounds of the paired per-round ratios",
+            "load_avg_1min": os.getloadavg()[0],
+        }
+    )
+    return rows

@@ -1,0 +1,294 @@
+"""``ax12lab scan | read | write | registers``: talk to servos on a bus.
+
+``--port`` takes a device path (``/dev/ttyUSB0``, ``COM3``), a pty (``ax12lab
+sim serve`` prints one), a pyserial URL, or ``sim:...`` for the in-process
+simulator. Values are raw register values unless ``--si`` is given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from typing import Any
+
+import click
+
+from ax12lab.cli._common import CliError, emit_json, json_option, stderr_is_tty
+
+_PORT_HELP = (
+    "Serial port: /dev/ttyUSB0 (USB2Dynamixel / U2D2), COM3, a pty, a pyserial URL, "
+    "or sim:... for the simulator. Default: $AX12LAB_PORT."
+)
+
+
+def _port_options(f: Any) -> Any:
+    f = click.option(
+        "--retries",
+        type=click.IntRange(0, 10),
+        default=0,
+        show_default=True,
+        help="Extra attempts after a timeout or a corrupt reply.",
+    )(f)
+    f = click.option(
+        "--latency",
+        "latency_s",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="USB adapter latency added to every timeout, s (default: the FTDI latency "
+        "timer read from sysfs, else 0.016).",
+    )(f)
+    f = click.option(
+        "--baud",
+        type=int,
+        default=1_000_000,
+        show_default=True,
+        help="Baud rate, bit/s.",
+    )(f)
+    f = click.option(
+        "--port",
+        envvar="AX12LAB_PORT",
+        required=True,
+        metavar="PORT",
+        help=_PORT_HELP,
+    )(f)
+    return f
+
+
+@contextlib.contextmanager
+def _open_bus(
+    port: str, baud: int, latency_s: float | None, retries: int, **kw: Any
+) -> Iterator[Any]:
+    from ax12lab.bus import Bus
+
+    try:
+        bus = Bus.open(port, baud, latency_s=latency_s, retries=retries, **kw)
+    except (OSError, ValueError) as exc:
+        raise CliError(str(exc)) from exc
+    try:
+        yield bus
+    except OSError as exc:
+        raise CliError(str(exc)) from exc
+    finally:
+        bus.close()
+
+
+def _parse_ids(text: str) -> list[int]:
+    """``"0-253"``, ``"1,2,5-9"`` -> ids."""
+    ids: list[int] = []
+    try:
+        for part in text.replace(" ", "").split(","):
+            if not part:
+                continue
+            lo, _, hi = part.partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if not 0 <= a <= b <= 253:
+                raise ValueError
+            ids.extend(range(a, b + 1))
+    except ValueError:
+        raise CliError(
+            f"--ids {text!r} is not a list of ids 0..253 such as 0-253 or 1,2,5-9"
+        ) from None
+    if not ids:
+        raise CliError("--ids is empty; give ids 0..253 such as 0-253 or 1,2,5-9")
+    return sorted(set(ids))
+
+
+def _register(name: str) -> Any:
+    from ax12lab.protocol.control_table import register
+
+    try:
+        return register(name)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+
+
+@click.command()
+@_port_options
+@click.option(
+    "--ids",
+    default="0-253",
+    show_default=True,
+    help="Ids to try, e.g. 0-253 or 1,2,5-9. Each absent id costs 1 + RETRIES timeouts.",
+)
+@json_option
+def scan(
+    port: str, baud: int, latency_s: float | None, retries: int, ids: str, as_json: bool
+) -> None:
+    """Find the servos on the bus: PING every id, then read model and firmware.
+
+    JSON: a list of {"id", "model", "firmware", "status_return_level",
+    "return_delay_s", "error"}; model is null for a servo that answers PING
+    only (Status Return Level 0).
+    """
+    id_list = _parse_ids(ids)
+    with _open_bus(port, baud, latency_s, retries, auto_probe=False) as bus:
+        if stderr_is_tty() and len(id_list) > 1:
+            from rich.progress import Progress
+
+            with Progress(transient=True) as progress:
+                task = progress.add_task(f"scanning {port}", total=len(id_list))
+                found = bus.scan(id_list, progress=lambda _i: progress.advance(task))
+        else:
+            found = bus.scan(id_list)
+    if as_json:
+        emit_json([r.to_dict() for r in found])
+        return
+    if not found:
+        click.echo(
+            f"no servo answered on {port} at {baud} bit/s (ids {ids}); check power, wiring "
+            "and the baud rate (factory default 1000000)"
+        )
+        return
+    for r in found:
+        model = "AX-12" if r.model == 12 else f"model {r.model}"
+        if r.model is None:
+            model = "answers PING only (status return level 0)"
+        extra = f", firmware {r.firmware}" if r.firmware is not None else ""
+        err = f", error {r.error.describe()}" if r.error else ""
+        click.echo(f"id {r.id:3d}: {model}{extra}{err}")
+
+
+@click.command()
+@_port_options
+@click.option("--id", "servo_id", type=click.IntRange(0, 253), required=True, help="Servo id.")
+@click.argument("register_name", metavar="REGISTER")
+@click.option("--si", is_flag=True, help="Print the value in SI units (rad, rad/s, V, ...).")
+@json_option
+def read(
+    port: str,
+    baud: int,
+    latency_s: float | None,
+    retries: int,
+    servo_id: int,
+    register_name: str,
+    si: bool,
+    as_json: bool,
+) -> None:
+    """Read one register (name such as present_position, or address) of one servo.
+
+    Prints the raw value; --si converts it (see `ax12lab registers` for units).
+    """
+    reg = _register(register_name)
+    with _open_bus(port, baud, latency_s, retries) as bus:
+        raw = bus.read(servo_id, reg)
+    value = reg.to_si(raw)
+    if as_json:
+        emit_json(
+            {
+                "id": servo_id,
+                "register": reg.name,
+                "address": reg.address,
+                "raw": raw,
+                "si": value,
+                "unit": reg.unit,
+            }
+        )
+    elif si and reg.unit:
+        click.echo(f"{reg.name} = {value:.6g} {reg.unit}")
+    else:
+        click.echo(f"{reg.name} = {raw}")
+
+
+@click.command()
+@_port_options
+@click.option(
+    "--id",
+    "servo_id",
+    type=click.IntRange(0, 254),
+    required=True,
+    help="Servo id (254 = broadcast to every servo; no reply).",
+)
+@click.argument("register_name", metavar="REGISTER")
+@click.argument("value", metavar="VALUE")
+@click.option("--si", is_flag=True, help="VALUE is in SI units (rad, rad/s, V, ...).")
+def write(
+    port: str,
+    baud: int,
+    latency_s: float | None,
+    retries: int,
+    servo_id: int,
+    register_name: str,
+    value: str,
+    si: bool,
+) -> None:
+    """Write VALUE to one register of one servo (raw unless --si).
+
+    The value is checked against the register's range before anything is
+    sent. EEPROM registers (addresses < 24) survive power cycles.
+    """
+    reg = _register(register_name)
+    try:
+        raw = reg.from_si(float(value)) if si else int(value, 0)
+        reg.validate(raw)
+    except ValueError as exc:
+        msg = str(exc)
+        if "invalid literal" in msg or "could not convert" in msg:
+            kind = "a number" if si else "an integer (use --si for SI units)"
+            msg = f"VALUE {value!r} is not {kind}; {reg.name} takes {reg.range_text()}"
+        raise CliError(msg) from exc
+    with _open_bus(port, baud, latency_s, retries) as bus:
+        bus.write(servo_id, reg, raw)
+    shown = f"{raw}" + (f" ({reg.to_si(raw):.6g} {reg.unit})" if reg.unit else "")
+    click.echo(f"servo {servo_id}: {reg.name} := {shown}")
+
+
+@click.command()
+@json_option
+def registers(as_json: bool) -> None:
+    """Print the AX-12A control table: address, size, access, default, range, unit."""
+    from ax12lab.protocol.control_table import CONTROL_TABLE
+
+    if as_json:
+        emit_json(
+            [
+                {
+                    "name": r.name,
+                    "address": r.address,
+                    "size": r.size,
+                    "access": r.access,
+                    "area": r.area,
+                    "default": r.default,
+                    "minimum": r.minimum,
+                    "maximum": r.maximum,
+                    "raw_unit": r.raw_unit,
+                    "si_unit": r.unit,
+                    "description": r.description,
+                }
+                for r in CONTROL_TABLE
+            ]
+        )
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="AX-12A control table")
+    for col, justify in (
+        ("addr", "right"),
+        ("size", "right"),
+        ("name", "left"),
+        ("access", "left"),
+        ("area", "left"),
+        ("default", "right"),
+        ("range", "right"),
+        ("raw unit", "left"),
+        ("SI unit", "left"),
+    ):
+        table.add_column(col, justify=justify, no_wrap=col in ("name", "range"))  # type: ignore[arg-type]
+    for r in CONTROL_TABLE:
+        table.add_row(
+            str(r.address),
+            str(r.size),
+            r.name,
+            r.access,
+            r.area,
+            "-" if r.default is None else str(r.default),
+            f"{r.minimum}..{r.maximum}",
+            r.raw_unit,
+            r.unit,
+        )
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=max(130, int(os.environ.get("COLUMNS", "0") or 0)))
+    console.print(table)

@@ -1,0 +1,297 @@
+"""``ax12lab identify``: learn a servo's model from its recordings."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import click
+
+from ax12lab.cli._common import (
+    CliError,
+    emit_json,
+    json_option,
+    load_params,
+    params_option,
+    stderr_is_tty,
+)
+
+
+def _read(path: str, required: tuple[str, ...], any_of: list[tuple[str, ...]]) -> Any:
+    from ax12lab.recording import RecordingError, read_recording
+
+    try:
+        return read_recording(path, required=required, any_of=any_of)
+    except RecordingError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def _fmt_ci(ci: tuple[float, float] | list[float]) -> str:
+    return f"[{ci[0]:.5g}, {ci[1]:.5g}]"
+
+
+@click.group()
+def identify() -> None:
+    """Identify the servo model from recordings (CSV: header row, t in s, q in rad).
+
+    `identify step` finds A and B from a constant-voltage step (the paper's
+    Fig. 3); `identify pd` finds the internal controller's kp and kd from a
+    closed-loop position step (Fig. 4). Both report 95 % intervals and FIT %
+    (100 (1 - NRMSE), as MATLAB's compare), and --save a params file every
+    other command takes with --params.
+    """
+
+
+@identify.command("step")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--voltage", type=float, required=True, help="Armature voltage of the step, V.")
+@click.option(
+    "--omega-ss",
+    type=float,
+    default=None,
+    help="Steady speed measured separately (tachometer), rad/s; used by the paper's method.",
+)
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="FIG3.png",
+    help="Write the paper's Fig. 3 (speed against time, measured and ideal) as PNG.",
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="PARAMS.json",
+    help="Write the identified parameters (A, B; the rest from --params).",
+)
+@params_option
+@json_option
+def step(
+    file: str,
+    voltage: float,
+    omega_ss: float | None,
+    plot_path: str | None,
+    save_path: str | None,
+    params_path: str | None,
+    as_json: bool,
+) -> None:
+    """A and B from a constant-voltage step from rest (t = 0 at the step).
+
+    FILE holds columns t (s) and q (rad), or t and omega (rad/s); other
+    columns are ignored. Prints the paper's method (Euler speed, B = v /
+    omega_ss, tau at 63 %, A = B tau) beside the least-squares fit of the
+    closed-form response with 95 % intervals.
+    """
+    from ax12lab.identify import IdentifyError, identify_step
+
+    base = load_params(params_path)
+    rec = _read(file, ("t",), [("q", "omega")])
+    cols = rec.columns
+    try:
+        res = identify_step(
+            cols["t"], voltage=voltage, q=cols.get("q"), omega=cols.get("omega"), omega_ss=omega_ss
+        )
+    except IdentifyError as exc:
+        raise CliError(f"{file}: {exc}") from exc
+    out = res.to_dict()
+    if save_path:
+        _save(res.to_params(base), save_path)
+        out["saved"] = save_path
+    if plot_path:
+        from ax12lab.plots.identify import plot_step
+
+        plot_step(res, plot_path)
+        out["plot"] = plot_path
+    if as_json:
+        emit_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    pm = res.paper_method
+    table = Table(title=f"Voltage step {res.voltage:g} V: {file} ({res.n_samples} samples)")
+    table.add_column("quantity")
+    table.add_column("paper's method", justify="right")
+    table.add_column("least squares", justify="right")
+    table.add_column("95 % interval", justify="right", no_wrap=True)
+    table.add_column("unit")
+    for key, unit in (
+        ("A", "V s^2/rad"),
+        ("B", "V s/rad"),
+        ("tau_s", "s"),
+        ("omega_ss", "rad/s"),
+    ):
+        table.add_row(
+            key, f"{getattr(pm, key):.5g}", f"{out[key]:.5g}", _fmt_ci(res.ci95[key]), unit
+        )
+    table.add_row("FIT", f"{pm.fit_percent:.2f}", f"{res.fit_percent:.2f}", "", "%")
+    unit = "rad" if res.signal == "q" else "rad/s"
+    table.add_row("residual RMS", "", f"{res.residual_rms:.3g}", "", unit)
+    Console().print(table)
+    click.echo(f"paper's omega_ss from: {pm.omega_ss_source}")
+    if save_path:
+        click.echo(f"saved {save_path}")
+    if plot_path:
+        click.echo(f"plotted {plot_path}")
+
+
+def _save(params: Any, path: str) -> None:
+    try:
+        params.save(path)
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+@identify.command("pd")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option(
+    "--target", type=float, required=True, help="Goal written at t = 0, rad (servo frame)."
+)
+@click.option("--A", "a_value", type=float, default=None, help="Override A, V s^2/rad.")
+@click.option("--B", "b_value", type=float, default=None, help="Override B, V s/rad.")
+@click.option(
+    "--q0",
+    type=float,
+    default=None,
+    help="Start angle, rad (default: mean of the frames at t <= 0, else the first frame).",
+)
+@click.option(
+    "--fit-friction",
+    is_flag=True,
+    help="Also fit a Coulomb friction voltage and compare with the plain PD model.",
+)
+@click.option(
+    "--fit-deadband",
+    is_flag=True,
+    help="Also try a compliance-margin deadband of 1..3 counts and compare.",
+)
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="FIG4.png",
+    help="Write the paper's Fig. 4 (position: measured, simulated, reference) as PNG.",
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="PARAMS.json",
+    help="Write the parameters with the identified kp, kd (and friction).",
+)
+@params_option
+@json_option
+def pd(
+    file: str,
+    target: float,
+    a_value: float | None,
+    b_value: float | None,
+    q0: float | None,
+    fit_friction: bool,
+    fit_deadband: bool,
+    plot_path: str | None,
+    save_path: str | None,
+    params_path: str | None,
+    as_json: bool,
+) -> None:
+    """kp and kd of the internal controller from a closed-loop step (t = 0 at the goal write).
+
+    FILE holds columns t (s) and q (rad). A and B come from --params (for
+    example saved by `identify step --save`) or --A/--B; the sampled-data
+    loop (1 kHz, quantisation, saturation) is re-simulated and fitted.
+    Says plainly when the recording cannot identify a gain.
+    """
+    from ax12lab.identify import IdentifyError, identify_pd
+    from ax12lab.model import ParamsError
+
+    params = load_params(params_path)
+    try:
+        if a_value is not None:
+            params = params.replace(A=a_value)
+        if b_value is not None:
+            params = params.replace(B=b_value)
+    except ParamsError as exc:
+        raise CliError(f"{exc} (from --A/--B)") from exc
+    if not math.isfinite(target):
+        raise CliError(f"--target = {target} must be a finite angle in rad")
+    rec = _read(file, ("t", "q"), [])
+    n_models = 1 + int(fit_friction) + 3 * int(fit_deadband)
+    bar = None
+    if n_models > 1 and stderr_is_tty():
+        from rich.progress import Progress
+
+        bar = Progress(transient=True)
+        task = bar.add_task("fitting models", total=n_models)
+        bar.start()
+
+    def progress(done: int, total: int, model: str) -> None:
+        if bar is not None:
+            bar.update(task, completed=done, description=f"fitting {model}")
+
+    try:
+        res = identify_pd(
+            rec["t"],
+            rec["q"],
+            target=target,
+            params=params,
+            q0=q0,
+            fit_friction=fit_friction,
+            fit_deadband=fit_deadband,
+            progress=progress,
+        )
+    except IdentifyError as exc:
+        raise CliError(f"{file}: {exc}") from exc
+    finally:
+        if bar is not None:
+            bar.stop()
+    out = res.to_dict()
+    if save_path:
+        _save(res.to_params(), save_path)
+        out["saved"] = save_path
+    if plot_path:
+        from ax12lab.plots.identify import plot_pd
+
+        plot_pd(res, plot_path)
+        out["plot"] = plot_path
+    if as_json:
+        emit_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title=f"Position step to {target:.4g} rad ({math.degrees(target):.2f} deg): {file}"
+    )
+    table.add_column("gain")
+    table.add_column("estimate", justify="right")
+    table.add_column("95 % interval", justify="right", no_wrap=True)
+    table.add_column("unit")
+    table.add_column("verdict")
+    units = {"kp": "V/rad", "kd": "V s/rad", "coulomb_v": "V"}
+    for key, ci in res.ci95.items():
+        value = getattr(res, key)
+        table.add_row(key, f"{value:.4g}", _fmt_ci(ci), units[key], res.identifiability[key])
+    Console().print(table)
+    click.echo(
+        f"FIT {res.fit_percent:.2f} %, residual RMS {math.degrees(res.residual_rms):.3f} deg, "
+        f"A = {params.A:.4g}, B = {params.B:.4g}"
+    )
+    if len(res.models) > 1:
+        for m in res.models:
+            extra = {k: v for k, v in m.values.items() if k not in ("kp", "kd", "q0")}
+            click.echo(
+                f"  model {m.model:<12} FIT {m.fit_percent:6.2f} %  AIC {m.aic:9.1f}  "
+                f"steady-state error {math.degrees(m.steady_state_error):+.3f} deg  "
+                + " ".join(f"{k}={v:g}" for k, v in extra.items())
+            )
+    for note in res.notes:
+        click.echo(f"note: {note}")
+    if save_path:
+        click.echo(f"saved {save_path}")
+    if plot_path:
+        click.echo(f"plotted {plot_path}")

@@ -1,0 +1,229 @@
+"""``ax12lab sim record``: recordings made the way the paper's camera made them."""
+
+from __future__ import annotations
+
+import math
+
+import click
+
+from ax12lab.cli._common import CliError, emit_json, json_option, load_params, params_option
+
+_camera_options = [
+    click.option(
+        "--fps", type=float, default=200.0, show_default=True, help="Camera frames per second."
+    ),
+    click.option(
+        "--noise-deg",
+        type=float,
+        default=0.1,
+        show_default=True,
+        help="Standard deviation of the camera's angle noise, deg.",
+    ),
+    click.option(
+        "--quantize-deg",
+        type=float,
+        default=None,
+        help="Round measured angles to this camera resolution, deg (default: no rounding).",
+    ),
+    click.option(
+        "--pre-s",
+        type=float,
+        default=0.05,
+        show_default=True,
+        help="Seconds of frames at rest before the command (t < 0).",
+    ),
+    click.option(
+        "--seed", type=int, default=0, show_default=True, help="Seed of the camera noise."
+    ),
+    click.option(
+        "-o",
+        "--output",
+        type=click.Path(dir_okay=False),
+        required=True,
+        metavar="FILE.csv",
+        help="CSV to write (columns t in s, q in rad; metadata in FILE.json beside it).",
+    ),
+    params_option,
+    json_option,
+]
+
+
+def camera_options(f):  # type: ignore[no-untyped-def]
+    for opt in reversed(_camera_options):
+        f = opt(f)
+    return f
+
+
+def _check(name: str, value: float | None, *, positive: bool = False, minimum: float = 0.0) -> None:
+    if value is None:
+        return
+    if not math.isfinite(value) or value < minimum or (positive and value <= 0):
+        need = "> 0" if positive else f">= {minimum:g}"
+        raise CliError(f"--{name} = {value:g} is not allowed: it must be {need}")
+
+
+def _write(rec, output: str, as_json: bool, summary: str) -> None:  # type: ignore[no-untyped-def]
+    from ax12lab.recording import sidecar_path, write_recording
+
+    try:
+        write_recording(output, rec.columns(), rec.metadata)
+    except OSError as exc:
+        raise CliError(f"cannot write {output}: {exc.strerror or exc}") from exc
+    if as_json:
+        emit_json(
+            {
+                "path": output,
+                "sidecar": str(sidecar_path(output)),
+                "frames": int(rec.t.size),
+                **{k: v for k, v in rec.metadata.items() if k != "params"},
+            }
+        )
+    else:
+        click.echo(f"wrote {output} ({rec.t.size} frames) and {sidecar_path(output)}: {summary}")
+
+
+@click.group()
+def record() -> None:
+    """Record simulated experiments as a 200 fps camera would (CSV + JSON sidecar).
+
+    The recording is made from the exact sampled-data simulator with any
+    parameters (--params), sampled at --fps, with Gaussian camera noise
+    (--noise-deg, seeded) and optional camera rounding (--quantize-deg).
+    Feed the CSV to `ax12lab identify`.
+    """
+
+
+@record.command("step")
+@click.option(
+    "--voltage", type=float, required=True, help="Constant armature voltage of the step, V."
+)
+@click.option(
+    "--duration",
+    type=float,
+    default=0.6,
+    show_default=True,
+    help="Length after the step, s.",
+)
+@camera_options
+def step(
+    voltage: float,
+    duration: float,
+    fps: float,
+    noise_deg: float,
+    quantize_deg: float | None,
+    pre_s: float,
+    seed: int,
+    output: str,
+    params_path: str | None,
+    as_json: bool,
+) -> None:
+    """Open-loop voltage step from rest, filmed (the paper's Fig. 3 experiment).
+
+    The PWM rounds the voltage to its 10-bit grid: the voltage really applied
+    is printed and stored in the sidecar (voltage_applied_v); identify with it.
+    """
+    from ax12lab.sim.camera import record_voltage_step
+
+    params = load_params(params_path)
+    if not math.isfinite(voltage) or voltage == 0:
+        raise CliError(f"--voltage = {voltage:g} is not allowed: give a non-zero voltage in V")
+    if abs(voltage) > params.supply_v:
+        raise CliError(
+            f"--voltage = {voltage:g} V is beyond the supply {params.supply_v:g} V; "
+            "the H-bridge cannot apply it"
+        )
+    _check("duration", duration, positive=True)
+    _check("fps", fps, positive=True)
+    _check("noise-deg", noise_deg)
+    _check("quantize-deg", quantize_deg, positive=True)
+    _check("pre-s", pre_s)
+    rec = record_voltage_step(
+        params,
+        voltage,
+        fps=fps,
+        duration=duration,
+        noise_deg=noise_deg,
+        quantize_deg=quantize_deg,
+        seed=seed,
+        pre_s=pre_s,
+    )
+    va = rec.metadata["voltage_applied_v"]
+    _write(rec, output, as_json, f"{voltage:g} V step ({va:.4f} V applied by the PWM)")
+
+
+@record.command("position-step")
+@click.option(
+    "--target-deg",
+    type=float,
+    default=10.0,
+    show_default=True,
+    help="Goal written at t = 0, deg (the paper: 10).",
+)
+@click.option(
+    "--q0-deg", type=float, default=0.0, show_default=True, help="Start angle at rest, deg."
+)
+@click.option(
+    "--duration",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Length after the goal write, s.",
+)
+@click.option(
+    "--margin-counts",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Compliance margin (deadband) each side, position counts.",
+)
+@camera_options
+def position_step(
+    target_deg: float,
+    q0_deg: float,
+    duration: float,
+    margin_counts: int,
+    fps: float,
+    noise_deg: float,
+    quantize_deg: float | None,
+    pre_s: float,
+    seed: int,
+    output: str,
+    params_path: str | None,
+    as_json: bool,
+) -> None:
+    """Closed-loop position step from rest, filmed (the paper's Fig. 4 experiment).
+
+    The internal PD controller (kp, kd of --params) drives the servo from
+    --q0-deg to --target-deg; angles are written in rad in the servo's frame.
+    """
+    from ax12lab.sim.camera import record_position_step
+
+    params = load_params(params_path)
+    top = math.degrees(params.position_range_rad)
+    for name, value in (("target-deg", target_deg), ("q0-deg", q0_deg)):
+        if not (math.isfinite(value) and 0.0 <= value <= top):
+            raise CliError(f"--{name} = {value:g} is outside the servo's range 0..{top:g} deg")
+    _check("duration", duration, positive=True)
+    _check("fps", fps, positive=True)
+    _check("noise-deg", noise_deg)
+    _check("quantize-deg", quantize_deg, positive=True)
+    _check("pre-s", pre_s)
+    _check("margin-counts", margin_counts)
+    rec = record_position_step(
+        params,
+        math.radians(target_deg),
+        fps=fps,
+        duration=duration,
+        noise_deg=noise_deg,
+        quantize_deg=quantize_deg,
+        seed=seed,
+        q0=math.radians(q0_deg),
+        pre_s=pre_s,
+        margin_counts=margin_counts,
+    )
+    _write(
+        rec,
+        output,
+        as_json,
+        f"step {q0_deg:g} -> {target_deg:g} deg (target {math.radians(target_deg):.6f} rad)",
+    )

@@ -1,0 +1,170 @@
+"""``ax12lab sim serve``: the simulated bus on a pseudo-terminal, in real time."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from typing import Any
+
+import click
+
+from ax12lab.cli._common import CliError, load_params, params_option
+
+
+@click.command("serve")
+@click.option(
+    "--ids",
+    default="1",
+    show_default=True,
+    metavar="LIST",
+    help="Servo IDs on the bus, e.g. 1-18 (a Bioloid) or 1,3,5-7.",
+)
+@click.option(
+    "--baud",
+    "baud",
+    type=int,
+    default=1_000_000,
+    show_default=True,
+    help="Line speed of the Dynamixel bus, bit/s (the servos' Baud Rate register follows).",
+)
+@click.option(
+    "--link",
+    "link_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="PATH",
+    help="Also make PATH a symlink to the pty device (removed on exit).",
+)
+@params_option
+@click.option(
+    "--zigbee",
+    is_flag=True,
+    help="Serve the PC end of the paper's radio (57600 bps RC-100 words, what a ZIG2Serial "
+    "dongle shows); a simulated CM-510 relays to the servos.",
+)
+@click.option(
+    "--return-delay",
+    type=click.IntRange(0, 254),
+    default=None,
+    metavar="RAW",
+    help="Return Delay Time register of every servo, 2 us units (factory 250 = 500 us).",
+)
+@click.option(
+    "--follow-baud",
+    is_flag=True,
+    help="Run the line at the speed the client sets on the pty (default: always --baud), "
+    "so that changing a servo's Baud Rate register works as on a real bus.",
+)
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="Radio random seed (--zigbee)."
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    metavar="SECONDS",
+    help="Stop after this many seconds (default: until SIGINT / SIGTERM).",
+)
+@click.option(
+    "--json",
+    "as_json",
+    is_flag=True,
+    help='Print the first line as JSON ({"device": ..., ...}) and the final counters as JSON.',
+)
+def serve(
+    ids: str,
+    baud: int,
+    link_path: str | None,
+    params_path: str | None,
+    zigbee: bool,
+    return_delay: int | None,
+    follow_baud: bool,
+    seed: int,
+    duration: float | None,
+    as_json: bool,
+) -> None:
+    """Serve simulated AX-12 servos on a pseudo-terminal until SIGINT or SIGTERM.
+
+    Any Protocol 1.0 client (ax12lab's Bus, the official dynamixel-sdk, a
+    terminal program) opens the device printed on the first stdout line and
+    talks to the servos as to a USB2Dynamixel. Bytes take their wire time at
+    --baud, replies come after the Return Delay Time plus the servo's
+    processing time, and the motors move in real time whether or not anyone
+    talks. Garbage on the line is dropped, never fatal. SIGINT / SIGTERM end
+    the server with exit code 0.
+
+    \b
+    Examples:
+      ax12lab sim serve --ids 1-18 --link /tmp/ax12
+      ax12lab sim serve --zigbee --ids 1
+    """
+    from ax12lab.sim.bus import parse_ids
+    from ax12lab.sim.server import PtyServer
+
+    try:
+        id_list = parse_ids(ids)
+    except ValueError as exc:
+        raise CliError(f"--ids: {exc}") from exc
+    params = load_params(params_path)
+    try:
+        server = PtyServer(
+            id_list,
+            params,
+            baudrate=baud,
+            zigbee=zigbee,
+            link_path=link_path,
+            seed=seed,
+            follow_baud=follow_baud,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    if return_delay is not None:
+        for s in server.bus.servos:
+            s.table[5] = return_delay
+    stop = server.stop
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        stop()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    info = {
+        "device": server.device,
+        "link": link_path,
+        "ids": id_list,
+        "baud": 57_600 if zigbee else baud,
+        "bus_baud": baud,
+        "zigbee": zigbee,
+    }
+    if as_json:
+        line = json.dumps(info)
+    else:
+        what = "PC end of the Zigbee radio to a CM-510 with" if zigbee else "Dynamixel bus with"
+        line = (
+            f"{server.device}  {what} {len(id_list)} simulated AX-12 (ids {ids}) at "
+            f"{info['baud']} bps"
+            + (f"; linked as {link_path}" if link_path else "")
+            + "; Ctrl-C to stop"
+        )
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+    try:
+        server.serve_forever(duration)
+    finally:
+        server.close()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    summary = {
+        "served_s": round(time.monotonic() - server.started, 3),
+        "bytes_received": server.bytes_received,
+        "bytes_sent": server.bytes_sent,
+        "bytes_dropped": server.bytes_dropped,
+        "packets": server.bus.packets_in,
+        "parse_errors": server.bus.parse_errors,
+    }
+    if as_json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        sys.stdout.write("stopped: " + ", ".join(f"{k} {v}" for k, v in summary.items()) + "\n")
+    sys.stdout.flush()

@@ -1,0 +1,239 @@
+"""``ax12lab track``: track a sine with the remote PC loop and measure it (Fig. 6)."""
+
+from __future__ import annotations
+
+import math
+
+import click
+
+from ax12lab.cli._common import (
+    CliError,
+    emit_json,
+    json_option,
+    load_params,
+    params_option,
+    stderr_is_tty,
+)
+
+
+@click.command()
+@click.option(
+    "--port",
+    default=None,
+    metavar="PORT",
+    help="Serial port or pty of a real servo (U2D2 / USB2Dynamixel, or a ZIG2Serial dongle "
+    "for --link zigbee), or one printed by `ax12lab sim serve`.",
+)
+@click.option(
+    "--sim",
+    is_flag=True,
+    help="Use the in-process simulator on a simulated clock (the default without --port): "
+    "faster than real time and the same numbers every run.",
+)
+@click.option(
+    "--link",
+    type=click.Choice(["dynamixel", "zigbee"]),
+    default="zigbee",
+    show_default=True,
+    help="dynamixel: Protocol 1.0 bus directly; zigbee: RC-100 words through the CM-510 relay "
+    "(the paper's path).",
+)
+@click.option(
+    "--controller",
+    type=click.Choice(["internal", "feedforward", "preview"]),
+    default="feedforward",
+    show_default=True,
+    help="internal: send the reference as the goal; feedforward: the paper's velocity "
+    "controller (13)-(14); preview: inverts the sampled-data servo model for the held, "
+    "delayed, quantised goal and learns the residual lag from the measurements.",
+)
+@click.option("--freq", type=float, default=5.0, show_default=True, help="Sine frequency, Hz.")
+@click.option("--amp-deg", type=float, default=5.0, show_default=True, help="Amplitude, deg.")
+@click.option("--offset-deg", type=float, default=150.0, show_default=True, help="Offset, deg.")
+@click.option("--period", type=float, default=0.01, show_default=True, help="PC period, s.")
+@click.option("--duration", type=float, default=3.0, show_default=True, help="Run length, s.")
+@click.option("--id", "servo_id", type=int, default=1, show_default=True, help="Servo ID.")
+@click.option(
+    "--baud",
+    type=int,
+    default=None,
+    help="Line speed for --port, bit/s (default 1000000 for dynamixel, 57600 for zigbee).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulated radio.")
+@params_option
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="run.csv",
+    help="Write the run as CSV (one row per sample) plus a JSON sidecar, as it goes.",
+)
+@json_option
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="fig6.png",
+    help="Save a Fig. 6 style plot (reference and measured position) as PNG.",
+)
+def track(
+    port: str | None,
+    sim: bool,
+    link: str,
+    controller: str,
+    freq: float,
+    amp_deg: float,
+    offset_deg: float,
+    period: float,
+    duration: float,
+    servo_id: int,
+    baud: int | None,
+    seed: int,
+    params_path: str | None,
+    output: str | None,
+    as_json: bool,
+    plot_path: str | None,
+) -> None:
+    """Track q_r(t) = offset + amp sin(2 pi freq t) with the remote PC control loop.
+
+    Every PERIOD the loop reads the measured position, computes the goal with
+    the chosen controller and sends it; lost or late replies are recorded as
+    missing and the schedule is kept. Metrics over the steady state (after
+    the first second): amplitude ratio, phase lag (deg, positive when the
+    servo lags), RMS error, and the achieved period (mean, std, p99). Ctrl-C
+    stops the run, turns the torque off and leaves the recording complete
+    (over --link zigbee the CM-510 relay carries only goal words, so the
+    servo is held at its last measured position instead).
+
+    \b
+    Examples:
+      ax12lab track --sim --controller internal
+      ax12lab track --sim --controller preview --json --plot fig6.png
+      ax12lab track --port /dev/ttyUSB0 --link dynamixel --controller feedforward -o run.csv
+    """
+    from ax12lab.control.tracking import run_tracking
+
+    if port is not None and sim:
+        raise CliError("give either --port PORT (a real servo or a pty) or --sim, not both")
+    for name, value, ok, rule in (
+        ("--freq", freq, freq > 0, "> 0 Hz"),
+        ("--amp-deg", amp_deg, amp_deg >= 0, ">= 0 deg"),
+        ("--offset-deg", offset_deg, 0 <= offset_deg <= 300, "within 0..300 deg"),
+        ("--period", period, period > 0, "> 0 s"),
+        ("--duration", duration, duration > 0, "> 0 s"),
+    ):
+        if not math.isfinite(value) or not ok:
+            raise CliError(f"{name} {value:g} is not allowed: it must be {rule}")
+    if duration < period * 4:
+        raise CliError(f"--duration {duration:g} s is too short for --period {period:g} s")
+    if offset_deg - amp_deg < 0 or offset_deg + amp_deg > 300:
+        raise CliError(
+            f"the sine spans {offset_deg - amp_deg:g}..{offset_deg + amp_deg:g} deg, outside the "
+            "servo's 0..300 deg: lower --amp-deg or move --offset-deg"
+        )
+    params = load_params(params_path)
+
+    progress = None
+    task = None
+    on_sample = None
+    if stderr_is_tty() and not as_json:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        progress = Progress(
+            TextColumn(f"track {controller}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} samples"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        )
+        task = progress.add_task("track", total=max(1, round(duration / period)))
+
+        def on_sample(k: int, n: int) -> None:
+            if k % 10 == 0 or k == n - 1:
+                progress.update(task, completed=k + 1)
+
+    try:
+        if progress is not None:
+            progress.start()
+        try:
+            result = run_tracking(
+                controller,
+                params=params,
+                link=link,
+                freq_hz=freq,
+                amp_rad=math.radians(amp_deg),
+                offset_rad=math.radians(offset_deg),
+                period_s=period,
+                duration_s=duration,
+                recording_path=output,
+                seed=seed,
+                port=port,
+                baudrate=baud,
+                servo_id=servo_id,
+                on_sample=on_sample,
+            )
+        finally:
+            if progress is not None:
+                progress.stop()
+    except KeyboardInterrupt as exc:
+        loop = getattr(exc, "loop_result", None)
+        n = loop.samples if loop is not None else 0
+        where = f"; recording {output} is complete ({n} samples)" if output else ""
+        click.echo(f"interrupted after {n} samples, torque off{where}", err=True)
+        raise SystemExit(130) from None
+    except (ValueError, OSError, TimeoutError) as exc:
+        raise CliError(str(exc)) from exc
+
+    if plot_path is not None:
+        from ax12lab.plots.tracking import plot_tracking
+
+        plot_tracking([result], plot_path)
+
+    if as_json:
+        emit_json(result.to_dict())
+        return
+    _print_table(result, output, plot_path)
+
+
+def _print_table(result, output: str | None, plot_path: str | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    m = result.metrics
+    table = Table(title=f"tracking: {result.controller} over {result.link}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+
+    def fmt(v: float, spec: str) -> str:
+        return "n/a" if v is None or not math.isfinite(v) else format(v, spec)
+
+    rows = [
+        ("amplitude ratio", fmt(m["amplitude_ratio"], ".4f"), "x"),
+        ("phase lag", fmt(m["phase_lag_deg"], ".2f"), "deg (positive = lags)"),
+        ("RMS error", fmt(m["rms_error_deg"], ".3f"), "deg"),
+        ("period mean", fmt(m["period_mean_s"] * 1e3, ".3f"), "ms"),
+        ("period std", fmt(m["period_std_s"] * 1e3, ".3f"), "ms"),
+        ("period p99", fmt(m["period_p99_s"] * 1e3, ".3f"), "ms"),
+        ("period max", fmt(m["period_max_s"] * 1e3, ".3f"), "ms"),
+        ("samples", str(m["samples"]), ""),
+        ("missed replies", str(m["missed"]), ""),
+    ]
+    if result.true_metrics:
+        tm = result.true_metrics
+        rows += [
+            ("true angle: amplitude ratio", fmt(tm["amplitude_ratio"], ".4f"), "x (simulator)"),
+            ("true angle: phase lag", fmt(tm["phase_lag_deg"], ".2f"), "deg (simulator)"),
+        ]
+    for row in rows:
+        table.add_row(*row)
+    console = Console()
+    console.print(table)
+    if output:
+        console.print(f"recording: {output}")
+    if plot_path:
+        console.print(f"plot: {plot_path}")

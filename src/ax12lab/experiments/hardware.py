@@ -1,0 +1,224 @@
+"""The paper's experiments on a real servo, through the Dynamixel bus.
+
+Real hardware has no camera here and no voltage register, so each experiment
+is recorded by polling Present Position over the bus, and the constant
+voltage of Fig. 3 is made the one way Protocol 1.0 allows: wheel mode, where
+Moving Speed sets the PWM duty (raw / 1023 of the supply, the supply read
+from Present Voltage). Everything runs the same against ``ax12lab sim
+serve`` (a pty), which is how it is tested.
+
+Safety: the servo's angle limits are read first and restored at the end,
+the wheel-mode run stops early before the potentiometer's dead zone, and the
+torque is switched off at the end, on an error and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ax12lab.experiments.reproduce import (
+    CONTROLLERS,
+    PAPER_STEP_TARGET_RAD,
+    TRACK_AMP_RAD,
+    TRACK_FREQ_HZ,
+    TRACK_OFFSET_RAD,
+    model_summary,
+)
+from ax12lab.model import PAPER_KD, PAPER_KP, PAPER_STEP_VOLTAGE, ServoParams
+from ax12lab.recording import write_recording
+
+HW_STEPS = (
+    "connect",
+    "8 V step (wheel mode): record",
+    "8 V step: identify A, B",
+    "10 deg step: record",
+    "10 deg step: identify kp, kd",
+    "tracking: internal",
+    "tracking: feedforward",
+    "tracking: preview",
+    "figures",
+)
+
+#: Where the wheel-mode run starts and the latest angle it may reach, rad.
+WHEEL_START_RAD = math.radians(30.0)
+WHEEL_STOP_RAD = math.radians(270.0)
+#: The closed-loop step on hardware: 140 -> 150 deg (away from the range ends).
+STEP_FROM_RAD = math.radians(140.0)
+
+
+def _poll(bus: Any, servo_id: int, res: float, t0: float, until: float, stop_rad: float | None):
+    """Read Present Position as fast as the bus allows until ``until`` (clock time)."""
+    clock = bus.link.clock
+    t: list[float] = []
+    q: list[float] = []
+    while clock.now() < until:
+        t_req = clock.now()
+        raw = bus.read(servo_id, "present_position")
+        t_rep = clock.now()
+        t.append(0.5 * (t_req + t_rep) - t0)
+        q.append(raw * res)
+        if stop_rad is not None and q[-1] >= stop_rad:
+            break
+    return t, q
+
+
+def _settle(bus: Any, servo_id: int, goal_raw: int, seconds: float) -> None:
+    bus.write(servo_id, "goal_position", goal_raw)
+    clock = bus.link.clock
+    clock.sleep_until(clock.now() + seconds)
+
+
+def reproduce_hardware(
+    port: str,
+    out_dir: str | Path,
+    *,
+    baudrate: int = 1_000_000,
+    servo_id: int = 1,
+    params: ServoParams | None = None,
+    duration_s: float = 3.0,
+    plots: bool = True,
+    progress: Callable[[str], None] = lambda _: None,
+) -> dict[str, Any]:
+    """Run the paper's experiments on the servo ``servo_id`` behind ``port``.
+
+    Parameters
+    ----------
+    port : str
+        Serial device (``/dev/ttyUSB0``), a pty from ``ax12lab sim serve``,
+        or a pyserial URL.
+    out_dir : str or Path
+        Folder for recordings and figures.
+    baudrate : int
+        Bus speed, bit/s.
+    servo_id : int
+        The servo.
+    params : ServoParams, optional
+        Starting values for what is not identified here (supply, resolution);
+        default the paper's.
+    duration_s : float
+        Length of each tracking run, s.
+    plots : bool
+        Draw the figures.
+    progress : callable
+        Called with each name of :data:`HW_STEPS` once done.
+
+    Returns
+    -------
+    dict
+        The same layout as :func:`ax12lab.experiments.reproduce.reproduce_sim`.
+    """
+    from ax12lab.bus import Bus
+    from ax12lab.control import run_tracking
+    from ax12lab.control.channels import BusChannel
+    from ax12lab.identify import identify_pd, identify_step
+    from ax12lab.servo import AX12
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = params or ServoParams.paper()
+    res = base.position_resolution_rad
+    results: dict[str, Any] = {"source": f"hardware on {port}, servo {servo_id}", "files": {}}
+
+    with Bus.open(port, baudrate=baudrate) as bus, AX12(bus, servo_id) as servo:
+        model = bus.ping(servo_id)
+        supply = servo.present_voltage
+        cw_limit = bus.read(servo_id, "cw_angle_limit")
+        ccw_limit = bus.read(servo_id, "ccw_angle_limit")
+        results["servo"] = {"id": servo_id, "model": model, "supply_v": supply}
+        base = base.replace(supply_v=supply)
+        clock = bus.link.clock
+        progress(HW_STEPS[0])
+
+        # Fig. 3: a constant PWM duty in wheel mode, from rest.
+        _settle(bus, servo_id, round(WHEEL_START_RAD / res), 1.0)
+        duty = min(1023, round(PAPER_STEP_VOLTAGE / supply * 1023))
+        voltage = duty / 1023 * supply
+        try:
+            bus.write_block(servo_id, {"cw_angle_limit": 0, "ccw_angle_limit": 0})
+            pre_t0 = clock.now()
+            t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
+            t0 = clock.now()
+            bus.write(servo_id, "moving_speed", duty)
+            t, q = _poll(bus, servo_id, res, t0, t0 + 0.6, WHEEL_STOP_RAD)
+            t = [x - (t0 - pre_t0) for x in t_pre] + t
+            q = q_pre + q
+        finally:
+            bus.write(servo_id, "moving_speed", 0)
+            bus.write_block(servo_id, {"cw_angle_limit": cw_limit, "ccw_angle_limit": ccw_limit})
+        write_recording(
+            out / "step.csv",
+            {"t": np.asarray(t), "q": np.asarray(q)},
+            {"experiment": "wheel-mode step", "duty_raw": duty, "voltage_applied_v": voltage},
+        )
+        results["files"]["step_recording"] = "step.csv"
+        progress(HW_STEPS[1])
+        step = identify_step(np.asarray(t), voltage=voltage, q=np.asarray(q))
+        results["step"] = step.to_dict()
+        identified = step.to_params(base.replace(kp=PAPER_KP, kd=PAPER_KD))
+        progress(HW_STEPS[2])
+
+        # Fig. 4: a 10 deg step of the goal, 140 -> 150 deg.
+        target = STEP_FROM_RAD + PAPER_STEP_TARGET_RAD
+        _settle(bus, servo_id, round(STEP_FROM_RAD / res), 1.0)
+        pre_t0 = clock.now()
+        t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
+        t0 = clock.now()
+        bus.write(servo_id, "goal_position", round(target / res))
+        t, q = _poll(bus, servo_id, res, t0, t0 + 0.5, None)
+        t = [x - (t0 - pre_t0) for x in t_pre] + t
+        q = q_pre + q
+        write_recording(
+            out / "position_step.csv",
+            {"t": np.asarray(t), "q": np.asarray(q)},
+            {"experiment": "position step", "target_rad": round(target / res) * res},
+        )
+        results["files"]["position_step_recording"] = "position_step.csv"
+        progress(HW_STEPS[3])
+        pd = identify_pd(
+            np.asarray(t), np.asarray(q), target=round(target / res) * res, params=identified
+        )
+        results["pd"] = pd.to_dict()
+        identified = pd.to_params()
+        identified.save(out / "identified_params.json")
+        results["identified"] = identified.to_dict()
+        results["files"]["identified_params"] = "identified_params.json"
+        results["model"] = model_summary(identified)
+        progress(HW_STEPS[4])
+
+        # Fig. 6 over the bus itself (a Zigbee dongle works with `ax12lab track`).
+        runs = []
+        tracking: dict[str, Any] = {}
+        for i, name in enumerate(CONTROLLERS):
+            _settle(bus, servo_id, round(TRACK_OFFSET_RAD / res), 0.5)
+            run = run_tracking(
+                name,
+                params=identified,
+                channel=BusChannel(bus, servo_id, identified),
+                freq_hz=TRACK_FREQ_HZ,
+                amp_rad=TRACK_AMP_RAD,
+                offset_rad=TRACK_OFFSET_RAD,
+                period_s=0.01,
+                duration_s=duration_s,
+                recording_path=out / f"track_{name}.csv",
+            )
+            runs.append(run)
+            tracking[name] = run.to_dict()
+            results["files"][f"track_{name}"] = f"track_{name}.csv"
+            progress(HW_STEPS[5 + i])
+        results["tracking"] = tracking
+
+    if plots:
+        from ax12lab.plots.identify import plot_pd, plot_step
+        from ax12lab.plots.tracking import plot_tracking
+
+        plot_step(step, out / "fig3.png", title="Fig. 3: wheel-mode step (polled over the bus)")
+        plot_pd(pd, out / "fig4.png", title="Fig. 4: 10 deg closed-loop step (140 -> 150 deg)")
+        plot_tracking(runs, out / "fig6.png", title="Fig. 6: 5 Hz, 5 deg sine over the bus")
+        results["files"].update({"fig3": "fig3.png", "fig4": "fig4.png", "fig6": "fig6.png"})
+    progress(HW_STEPS[-1])
+    return results

@@ -1,0 +1,283 @@
+"""An in-process link into the simulator, on simulated time.
+
+``open_link("sim:...")`` lands here. The link's clock is an
+:class:`~ax12lab.sim.bus.EngineClock` (a :class:`~ax12lab.clock.SimClock`):
+``read`` with a deadline runs the simulated bus until the bytes are there or
+the deadline passes, and sleeping on the clock runs it too. Nothing ever
+waits in wall time, and every run gives the same numbers.
+
+URL syntax::
+
+    sim:[?key=value&...]          a Dynamixel bus (what a USB2Dynamixel shows)
+    sim:zigbee[?key=value&...]    the PC end of the radio -> CM-510 -> bus
+
+keys (all optional):
+
+=============  ==============================================================
+ids            servo IDs, e.g. ``1-18`` or ``1,3,5`` (default ``1``)
+params         path of a ServoParams JSON file (default: the paper's servo)
+quantize       ``0`` for the ideal, unquantised plant (default ``1``)
+return_delay   Return Delay Time register for every servo, raw (2 us units)
+slope_law      ``params`` (default) or ``supply``: compliance slope -> kp
+latency_ms     zigbee: mean one-way radio latency, ms
+jitter_ms      zigbee: its spread (standard deviation), ms
+loss           zigbee: probability a radio frame is lost, 0..1
+seed           zigbee: random seed (default 0)
+=============  ==============================================================
+
+``SimLink(port, clock)`` is also a constructor: ``SimLink.for_bus(bus)``
+wraps an existing :class:`~ax12lab.sim.bus.SimulatedBus`, so tests and
+experiments can inspect the servos (``link.bus.servo(1).get("goal_position")``,
+``link.bus.plant.q``) while ``Bus`` talks to them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+from urllib.parse import parse_qsl, urlsplit
+
+from ax12lab.link.base import LinkError
+from ax12lab.sim.bus import EngineClock, HostPort, SimulatedBus
+
+_BUS_KEYS = {"ids", "params", "quantize", "return_delay", "slope_law"}
+_ZIGBEE_KEYS = {"latency_ms", "jitter_ms", "loss", "seed"}
+
+
+class SimLink:
+    """A :class:`~ax12lab.link.base.Link` into a simulated host port.
+
+    Parameters
+    ----------
+    port : HostPort
+        A :class:`~ax12lab.sim.bus.SimulatedBus`, or the PC end of a
+        :class:`~ax12lab.sim.zigbee.ZigbeeChannel`.
+    clock : EngineClock
+        The clock that drives the port's event loop.
+
+    Attributes
+    ----------
+    clock : EngineClock
+    bus : SimulatedBus or None
+        The simulated Dynamixel bus behind the link (also for ``sim:zigbee``).
+    cm510, channel
+        For ``sim:zigbee``: the relay and the radio channel, else None.
+    adapter_latency_s : float
+        0: no USB adapter holds bytes back (``Bus`` adds this to timeouts).
+    """
+
+    adapter_latency_s = 0.0
+
+    def __init__(self, port: HostPort, clock: EngineClock) -> None:
+        if clock.loop is not port.loop:
+            raise ValueError("the clock must drive the port's own event loop")
+        self.clock = clock
+        self._port = port
+        self._rx: deque[tuple[float, int]] = deque()
+        self._closed = False
+        self.bus: SimulatedBus | None = port if isinstance(port, SimulatedBus) else None
+        self.cm510: Any = None
+        self.channel: Any = None
+        port.set_host_sink(self._sink)
+
+    @classmethod
+    def for_bus(cls, bus: SimulatedBus) -> SimLink:
+        """A link to an existing bus (which must own its clock)."""
+        if bus.clock is None:
+            raise ValueError("this bus shares an event loop; build the link with its EngineClock")
+        return cls(bus, bus.clock)
+
+    # --------------------------------------------------------------- Link
+    @property
+    def baudrate(self) -> int:
+        """Line speed of the host UART, bit/s. Setting it changes the line speed."""
+        return round(self._port.baudrate)
+
+    @baudrate.setter
+    def baudrate(self, value: float) -> None:
+        if value <= 0:
+            raise ValueError(f"baudrate must be > 0 bit/s, got {value}")
+        self._port.baudrate = float(value)
+
+    def _sink(self, data: bytes, t_first: float, bt: float) -> None:
+        rx = self._rx
+        for k, b in enumerate(data):
+            rx.append((t_first + k * bt, b))
+
+    def _check(self) -> None:
+        if self._closed:
+            raise LinkError("the simulated link is closed; open a new one with open_link('sim:')")
+
+    def write(self, data: bytes) -> None:
+        """Start sending ``data`` at the clock's current time (it takes wire time)."""
+        self._check()
+        self._port.host_write(bytes(data))
+
+    def read(self, size: int, deadline: float) -> bytes:
+        """Up to ``size`` bytes, running simulated time until they arrived or ``deadline``."""
+        self._check()
+        clock = self.clock
+        loop = clock.loop
+        rx = self._rx
+        if size <= 0:
+            return b""
+        now = clock.now()
+        while True:
+            # Run events up to the time `size` bytes will have arrived (or the
+            # deadline), stopping whenever new bytes are scheduled: they may
+            # bring that time forward.
+            n = len(rx)
+            t_need = rx[size - 1][0] if n >= size else math.inf
+            t_stop = max(now, min(t_need, deadline))
+
+            def grew(n: int = n) -> bool:
+                return len(rx) != n
+
+            if t_stop == math.inf:  # no deadline: run event by event
+                t_evt = loop.next_time()
+                if t_evt == math.inf:
+                    t_stop = max(now, loop.now)
+                    break
+                loop.run_until(t_evt, grew)
+                continue
+            if not loop.run_until(t_stop, grew):
+                break
+        clock.sleep_until(t_stop)
+        out = bytearray()
+        while rx and len(out) < size and rx[0][0] <= t_stop:
+            out.append(rx.popleft()[1])
+        return bytes(out)
+
+    def in_waiting(self) -> int:
+        """Bytes that have arrived and are not read yet."""
+        now = self.clock.now()
+        return sum(1 for t, _ in self._rx if t <= now)
+
+    def reset_input_buffer(self) -> None:
+        """Drop the bytes that have arrived (bytes still on the wire stay)."""
+        self._check()
+        now = self.clock.now()
+        self.clock.loop.run_until(now)
+        while self._rx and self._rx[0][0] <= now:
+            self._rx.popleft()
+
+    def close(self) -> None:
+        """Detach from the simulator; further use raises LinkError."""
+        if not self._closed:
+            self._port.set_host_sink(None)
+            self._closed = True
+
+    def __enter__(self) -> SimLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _parse_url(port: str) -> tuple[str, dict[str, str]]:
+    if not port.startswith("sim:"):
+        raise ValueError(f"a simulated port starts with 'sim:', got {port!r}")
+    parts = urlsplit(port)
+    kind = parts.path.strip("/")
+    if kind not in ("", "bus", "zigbee"):
+        raise ValueError(
+            f"unknown simulated port {port!r}: use 'sim:' (a Dynamixel bus) or 'sim:zigbee'"
+        )
+    query = dict(parse_qsl(parts.query, keep_blank_values=True))
+    allowed = _BUS_KEYS | (_ZIGBEE_KEYS if kind == "zigbee" else set())
+    unknown = sorted(set(query) - allowed)
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {', '.join(unknown)} in {port!r}; "
+            f"allowed: {', '.join(sorted(allowed))}"
+        )
+    return kind or "bus", query
+
+
+def _num(query: dict[str, str], key: str, kind: type = float) -> Any:
+    try:
+        return kind(query[key])
+    except ValueError:
+        raise ValueError(f"option {key}={query[key]!r} is not a {kind.__name__}") from None
+
+
+def build_bus(query: dict[str, str], baudrate: float, **kw: Any) -> SimulatedBus:
+    """A :class:`SimulatedBus` from URL options (see the module docstring)."""
+    from ax12lab.model import ServoParams
+
+    params = kw.pop("params", None)
+    if params is None and "params" in query:
+        params = ServoParams.load(query["params"])
+    bus = SimulatedBus(
+        query.get("ids", kw.pop("ids", "1")),
+        params,
+        baudrate=baudrate,
+        quantize=_num(query, "quantize", int) != 0 if "quantize" in query else True,
+        slope_law=query.get("slope_law", "params"),  # type: ignore[arg-type]
+        **kw,
+    )
+    if "return_delay" in query:
+        rd = _num(query, "return_delay", int)
+        if not 0 <= rd <= 254:
+            raise ValueError(f"return_delay must be 0..254 (2 us units), got {rd}")
+        for s in bus.servos:
+            s.table[5] = rd
+    return bus
+
+
+def open_sim_link(port: str = "sim:", baudrate: float | None = None, **kw: Any) -> SimLink:
+    """Open an in-process simulated link from a ``sim:`` URL.
+
+    Parameters
+    ----------
+    port : str
+        ``"sim:"``, ``"sim:?ids=1-18"``, ``"sim:zigbee?ids=1"``, ... (module docstring).
+    baudrate : float, optional
+        The host UART speed for a bus (default 1 Mbps). Ignored for zigbee:
+        the dongle's UART runs at 57 600 bps (the Dynamixel bus behind the
+        CM-510 at 1 Mbps).
+    **kw
+        ``bus=`` an existing :class:`SimulatedBus` to use instead of building
+        one; ``params=`` a ServoParams (or list / {id: params}); any other
+        :class:`SimulatedBus` keyword (``q0``, ``timing``, ...); for zigbee
+        ``radio=`` a :class:`~ax12lab.sim.zigbee.RadioModel`.
+
+    Raises
+    ------
+    ValueError
+        A malformed URL or option; the message lists the allowed ones.
+    """
+    kind, query = _parse_url(port)
+    bus = kw.pop("bus", None)
+    if kind == "bus":
+        if bus is None:
+            bus = build_bus(query, 1_000_000 if baudrate is None else baudrate, **kw)
+        elif baudrate is not None:
+            bus.baudrate = float(baudrate)
+        return SimLink.for_bus(bus)
+    from ax12lab.sim.cm510 import CM510
+    from ax12lab.sim.zigbee import RadioModel, ZigbeeChannel
+
+    radio = kw.pop("radio", None)
+    if radio is None:
+        defaults = RadioModel()
+        radio = RadioModel(
+            latency_s=_num(query, "latency_ms") * 1e-3 if "latency_ms" in query
+            else defaults.latency_s,
+            jitter_s=_num(query, "jitter_ms") * 1e-3 if "jitter_ms" in query
+            else defaults.jitter_s,
+            loss=_num(query, "loss") if "loss" in query else defaults.loss,
+        )  # fmt: skip
+    if bus is None:
+        bus = build_bus(query, 1_000_000, **kw)
+    if bus.clock is None:
+        raise ValueError("the bus for sim:zigbee must own its clock")
+    seed = _num(query, "seed", int) if "seed" in query else 0
+    channel = ZigbeeChannel(bus.loop, radio, seed=seed)
+    cm510 = CM510(bus, channel.robot)
+    link = SimLink(channel.pc, bus.clock)
+    link.bus = bus
+    link.cm510 = cm510
+    link.channel = channel
+    return link

@@ -1,0 +1,266 @@
+"""A :class:`~ax12lab.link.base.Link` over pyserial: device paths, ptys and URLs.
+
+``SerialLink("/dev/ttyUSB0", 1_000_000)`` opens a USB2Dynamixel / U2D2;
+``SerialLink("/dev/pts/5")`` a pseudo-terminal (``ax12lab sim serve``);
+``SerialLink("loop://")`` any pyserial URL (``serial.serial_for_url``).
+
+Reads block in the kernel (``poll``) until the bytes or the deadline arrive:
+no busy wait, so a round trip costs microseconds of CPU, not the whole wait.
+
+USB latency
+-----------
+An FTDI adapter (USB2Dynamixel, U2D2) holds received bytes until its
+*latency timer* expires, 16 ms by default: every reply then takes ~16 ms,
+whatever the baud rate. Set it to 1 ms (Linux)::
+
+    cat /sys/bus/usb-serial/devices/ttyUSB0/latency_timer      # 16
+    echo 1 | sudo tee /sys/bus/usb-serial/devices/ttyUSB0/latency_timer
+
+or for good, with a udev rule in ``/etc/udev/rules.d/99-ftdi-latency.rules``::
+
+    ACTION=="add", SUBSYSTEM=="usb-serial", DRIVER=="ftdi_sio", ATTR{latency_timer}="1"
+
+(on Windows: Device Manager > port > Advanced > Latency Timer = 1 ms; on
+macOS the FTDI VCP driver's ``LatencyTimer`` setting). ``SerialLink`` reads
+the timer from sysfs when it can (:attr:`adapter_latency_s`, which ``Bus``
+uses for its timeouts) and asks the driver for low latency
+(``ASYNC_LOW_LATENCY``, which some kernels map to a 1 ms timer).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import select
+import sys
+from pathlib import Path
+from typing import Any
+
+import serial
+
+from ax12lab.clock import Clock, WallClock
+from ax12lab.link.base import LinkError
+
+_POLL_BROKEN = select.POLLHUP | select.POLLERR | select.POLLNVAL
+_DIALOUT_HINT = (
+    "add your user to the dialout group (`sudo usermod -aG dialout $USER`, then log out and "
+    "in again) and check the device's group with `ls -l {port}`"
+)
+
+
+def _open_error(port: str, exc: BaseException) -> LinkError:
+    code = getattr(exc, "errno", None)
+    if code is None and isinstance(exc.__context__, OSError):
+        code = exc.__context__.errno
+    if code == errno.ENOENT:
+        msg = (
+            f"serial port {port} does not exist; plug in the USB2Dynamixel / U2D2 and look for it "
+            "with `ls /dev/ttyUSB* /dev/ttyACM* /dev/serial/by-id/` (or use --port sim:... for "
+            "the simulator)"
+        )
+    elif code in (errno.EACCES, errno.EPERM):
+        msg = f"permission denied opening {port}; " + _DIALOUT_HINT.format(port=port)
+    elif code == errno.EBUSY or "exclusively" in str(exc) or "lock" in str(exc).lower():
+        msg = f"serial port {port} is busy: another program has it open; close that program"
+    elif isinstance(exc, ValueError):
+        msg = f"cannot open {port!r}: {exc} (expected a device path or a pyserial URL)"
+    else:
+        msg = f"cannot open serial port {port}: {exc}"
+    err = LinkError(msg)
+    err.errno = code
+    return err
+
+
+def ftdi_latency_timer_path(port: str) -> Path | None:
+    """The sysfs ``latency_timer`` file of a USB-serial port, if it has one (Linux)."""
+    if not sys.platform.startswith("linux") or "://" in port:
+        return None
+    name = os.path.basename(os.path.realpath(port))
+    path = Path("/sys/bus/usb-serial/devices") / name / "latency_timer"
+    return path if path.exists() else None
+
+
+class SerialLink:
+    """Byte link over a serial port, a pty or a pyserial URL.
+
+    Parameters
+    ----------
+    port : str
+        Device path (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``, ``COM3``,
+        a pty such as ``/dev/pts/5``) or a pyserial URL (``loop://``).
+    baudrate : int
+        Line speed, bit/s (AX-12 default 1 000 000).
+    clock : Clock, optional
+        Deadline clock (default: the wall clock).
+    low_latency : bool
+        Ask the driver for low latency where supported (Linux).
+    exclusive : bool
+        Lock the port against other programs (device paths, POSIX).
+    **serial_kwargs
+        Passed to ``serial.serial_for_url``.
+
+    Raises
+    ------
+    LinkError
+        The port does not exist, is busy, or permission is denied (the
+        message says what to do).
+    """
+
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 1_000_000,
+        *,
+        clock: Clock | None = None,
+        low_latency: bool = True,
+        exclusive: bool = True,
+        **serial_kwargs: Any,
+    ) -> None:
+        if not isinstance(baudrate, int) or baudrate <= 0:
+            raise ValueError(f"baudrate must be a positive integer (bit/s), got {baudrate!r}")
+        self.port = port
+        self.baudrate = baudrate
+        self.clock: Clock = clock if clock is not None else WallClock()
+        kwargs: dict[str, Any] = {"baudrate": baudrate, "timeout": 0, "write_timeout": 1.0}
+        if exclusive and "://" not in port and os.name == "posix":
+            kwargs["exclusive"] = True
+        kwargs.update(serial_kwargs)
+        try:
+            self._serial = serial.serial_for_url(port, **kwargs)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise _open_error(port, exc) from exc
+        self._closed = False
+        self._fd: int | None = None
+        self._poll: Any = None
+        fileno = getattr(self._serial, "fileno", None)
+        if isinstance(self._serial, serial.Serial) and os.name == "posix" and fileno is not None:
+            try:
+                self._fd = fileno()
+            except (OSError, serial.SerialException, AttributeError):
+                self._fd = None
+        if self._fd is not None:
+            self._poll = select.poll()
+            self._poll.register(self._fd, select.POLLIN | select.POLLERR | select.POLLHUP)
+        self.low_latency = False
+        if low_latency and hasattr(self._serial, "set_low_latency_mode"):
+            with contextlib.suppress(Exception):  # ptys and many drivers refuse it
+                self._serial.set_low_latency_mode(True)
+                self.low_latency = True
+        self.latency_timer_path = ftdi_latency_timer_path(port)
+
+    # ------------------------------------------------------------------ info
+    @property
+    def adapter_latency_s(self) -> float | None:
+        """The FTDI latency timer, s, read from sysfs; None when unknown."""
+        if self.latency_timer_path is None:
+            return None
+        try:
+            return int(self.latency_timer_path.read_text().strip()) / 1000.0
+        except (OSError, ValueError):
+            return None
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._closed
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"SerialLink({self.port!r}, {self.baudrate}, {state})"
+
+    # ------------------------------------------------------------------- I/O
+    def _check_open(self) -> None:
+        if self._closed:
+            raise LinkError(f"the link to {self.port} is closed")
+
+    def write(self, data: bytes) -> None:
+        """Send ``data`` (returns once the kernel has it)."""
+        if self._closed:
+            raise LinkError(f"the link to {self.port} is closed")
+        try:
+            if self._fd is None:
+                self._serial.write(data)
+                return
+            n = os.write(self._fd, data)
+            if n == len(data):
+                return
+            view = memoryview(data)[n:]
+            while view:
+                try:
+                    n = os.write(self._fd, view)
+                except BlockingIOError:
+                    select.select([], [self._fd], [], 1.0)
+                    continue
+                view = view[n:]
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"write to {self.port} failed: {exc}") from exc
+
+    def read(self, size: int, deadline: float) -> bytes:
+        """Up to ``size`` bytes, blocking until they arrive or ``clock.now() >= deadline``."""
+        if self._closed:
+            raise LinkError(f"the link to {self.port} is closed")
+        if size <= 0:
+            return b""
+        if self._fd is None:
+            return self._read_generic(size, deadline)
+        out = b""
+        now = self.clock.now
+        fd = self._fd
+        poll = self._poll.poll
+        while True:
+            remaining = deadline - now()
+            # poll takes whole milliseconds: round up, so the deadline is never cut short.
+            events = poll(max(1, int(remaining * 1000.0 + 0.999)) if remaining > 0 else 0)
+            if not events:
+                return out
+            for _fd, ev in events:
+                if ev & _POLL_BROKEN:
+                    raise LinkError(f"{self.port} was closed (device unplugged?)")
+            try:
+                chunk = os.read(fd, size - len(out))
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                raise LinkError(f"read from {self.port} failed: {exc} (device unplugged?)") from exc
+            if not chunk:
+                # poll said readable, yet nothing: the device is gone (pyserial's rule too).
+                raise LinkError(f"{self.port} reports data but returns none (device unplugged?)")
+            out += chunk
+            if len(out) >= size:
+                return out
+
+    def _read_generic(self, size: int, deadline: float) -> bytes:
+        out = b""
+        try:
+            while len(out) < size:
+                remaining = deadline - self.clock.now()
+                self._serial.timeout = max(0.0, remaining)
+                chunk = self._serial.read(size - len(out))
+                out += chunk
+                if remaining <= 0 or (not chunk and self.clock.now() >= deadline):
+                    break
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"read from {self.port} failed: {exc}") from exc
+        return out
+
+    def reset_input_buffer(self) -> None:
+        """Discard bytes received and not yet read."""
+        self._check_open()
+        try:
+            self._serial.reset_input_buffer()
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"flushing {self.port} failed: {exc}") from exc
+
+    def close(self) -> None:
+        """Close the port (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            with contextlib.suppress(Exception):
+                self._serial.close()
+
+    def __enter__(self) -> SerialLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

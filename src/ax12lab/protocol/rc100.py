@@ -1,0 +1,158 @@
+"""The RC-100 / ZIG-110 frame: one 16-bit word in six bytes, sans-I/O.
+
+A frame is ``FF 55 DL ~DL DH ~DH``: a two-byte header, then the low and the
+high byte of the word, each followed by its bitwise complement (for example
+0x1234 -> ``FF 55 34 CB 12 ED``). There is no sequence number and no
+acknowledgement. :func:`encode_frame` builds a frame; :class:`FrameDecoder`
+takes bytes in any chunking and returns the words it finds, resynchronising
+on the next header after anything malformed. It never raises on input bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+#: The two header bytes of every frame.
+HEADER = b"\xff\x55"
+#: Length of one frame on the wire, bytes.
+FRAME_SIZE = 6
+#: Largest word a frame carries.
+WORD_MAX = 0xFFFF
+
+
+def encode_frame(word: int) -> bytes:
+    """Encode one 16-bit word as a 6-byte RC-100 frame.
+
+    Parameters
+    ----------
+    word : int
+        0..65535.
+
+    Returns
+    -------
+    bytes
+        ``FF 55 DL ~DL DH ~DH``.
+
+    Raises
+    ------
+    ValueError
+        When ``word`` is not an integer in 0..65535.
+    """
+    if isinstance(word, bool) or not isinstance(word, int) or not 0 <= word <= WORD_MAX:
+        raise ValueError(f"an RC-100 word is an integer 0..65535, got {word!r}")
+    lo = word & 0xFF
+    hi = word >> 8
+    return bytes((0xFF, 0x55, lo, lo ^ 0xFF, hi, hi ^ 0xFF))
+
+
+def encode_frames(words: Iterable[int]) -> bytes:
+    """Concatenate the frames of several words (see :func:`encode_frame`)."""
+    return b"".join(encode_frame(w) for w in words)
+
+
+def _frame_word(buf: bytearray | bytes, i: int) -> int | None:
+    # The word of a complete frame at buf[i:i+6], or None if it is not one.
+    if buf[i] != 0xFF or buf[i + 1] != 0x55:
+        return None
+    lo, nlo, hi, nhi = buf[i + 2], buf[i + 3], buf[i + 4], buf[i + 5]
+    if lo ^ nlo != 0xFF or hi ^ nhi != 0xFF:
+        return None
+    return lo | (hi << 8)
+
+
+class FrameDecoder:
+    """Incremental RC-100 frame decoder.
+
+    Feed it bytes as they arrive; it returns every complete, valid word, in
+    order. After a byte that cannot start a valid frame it slides on by one
+    byte, so a frame that follows garbage (even garbage that contains a
+    header) is still found.
+
+    Attributes
+    ----------
+    frames : int
+        Valid frames decoded so far.
+    discarded : int
+        Bytes skipped while resynchronising.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.frames = 0
+        self.discarded = 0
+
+    def feed(self, data: bytes | bytearray | memoryview | Iterable[int]) -> list[int]:
+        """Add received bytes; return the words completed by them (maybe none)."""
+        buf = self._buf
+        buf.extend(data)
+        words: list[int] = []
+        i = 0
+        n = len(buf)
+        while n - i >= FRAME_SIZE:
+            word = _frame_word(buf, i)
+            if word is None:
+                i += 1
+                self.discarded += 1
+                continue
+            words.append(word)
+            self.frames += 1
+            i += FRAME_SIZE
+        # Keep a tail that could still be the start of a frame.
+        while i < n and not _could_start(buf, i, n):
+            i += 1
+            self.discarded += 1
+        del buf[:i]
+        return words
+
+    @property
+    def pending(self) -> int:
+        """Bytes held that may be the start of a frame not yet complete."""
+        return len(self._buf)
+
+    def reset(self) -> None:
+        """Drop any partial frame."""
+        self._buf.clear()
+
+
+def _could_start(buf: bytearray, i: int, n: int) -> bool:
+    # Whether buf[i:n] (shorter than a frame) is a prefix of some valid frame.
+    if buf[i] != 0xFF:
+        return False
+    if i + 1 < n and buf[i + 1] != 0x55:
+        return False
+    return not (i + 3 < n and buf[i + 2] ^ buf[i + 3] != 0xFF)
+
+
+# ------------------------------------------------------------- word layout
+#: Bits of the value field of a relay word (positions 0..1023).
+VALUE_BITS = 10
+VALUE_MASK = (1 << VALUE_BITS) - 1
+#: Largest servo ID a relay word can name (6 bits).
+SLOT_MAX = WORD_MAX >> VALUE_BITS
+
+
+def pack_word(servo_id: int, value: int) -> int:
+    """The ax12lab CM-510 relay word: servo ID in bits 15..10, value in bits 9..0.
+
+    Parameters
+    ----------
+    servo_id : int
+        0..63 (the Bioloid's IDs 1..18 fit).
+    value : int
+        Raw position, 0..1023 (0.29 deg per count).
+
+    Raises
+    ------
+    ValueError
+        Either field out of range.
+    """
+    if isinstance(servo_id, bool) or not isinstance(servo_id, int) or not 0 <= servo_id <= SLOT_MAX:
+        raise ValueError(f"a relay word carries a servo id 0..{SLOT_MAX}, got {servo_id!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= VALUE_MASK:
+        raise ValueError(f"a relay word carries a value 0..{VALUE_MASK}, got {value!r}")
+    return (servo_id << VALUE_BITS) | value
+
+
+def unpack_word(word: int) -> tuple[int, int]:
+    """Split a relay word into ``(servo_id, value)`` (see :func:`pack_word`)."""
+    return word >> VALUE_BITS, word & VALUE_MASK

@@ -1,0 +1,409 @@
+"""The simulated Dynamixel bus: many AX-12s on one half-duplex line, in time.
+
+Time model (all times in seconds on the bus's clock):
+
+* The host's bytes leave its UART back to back, 10 bits each at the line
+  baud (10 us per byte at 1 Mbps); a byte reaches the servos when its stop
+  bit ends. A servo hears a byte only when its own Baud Rate matches the
+  line within 3 % (57 143 bps serves a 57 600 bps host), as a UART would.
+* A servo executes a packet ``processing_time`` after its last byte (PING
+  18 us, READ 22 us, WRITE 24 + 6 N us; :class:`~ax12lab.sim.device.Timing`),
+  or once it is no longer busy with an EEPROM write (6 ms per byte). The
+  plant is advanced to that moment first, so present values are current and
+  new commands act from then on.
+* Its status packet starts after the Return Delay Time and arrives byte by
+  byte at the servo's baud. Collisions between replies are not modelled.
+
+Everything runs on an :class:`EventLoop`. In-process, the loop is driven by
+an :class:`EngineClock` (a :class:`~ax12lab.clock.SimClock`): whenever anyone
+sleeps on it, the bus runs up to the new time, so simulated time is only
+ever moved by the clock and runs as fast as the host can compute. Served on
+a pseudo-terminal, the server drives the loop from the wall clock.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, Literal, Protocol
+
+from ax12lab.clock import SimClock
+from ax12lab.model import ServoParams
+from ax12lab.protocol.packets import BROADCAST_ID, InstructionPacket
+from ax12lab.protocol.parser import PacketParser, ParseError
+from ax12lab.sim.device import SimulatedAX12, Timing
+from ax12lab.sim.plant import CENTER_RAD, ServoPlant
+
+#: Bits on the wire per byte (start + 8 data + stop).
+BITS_PER_BYTE = 10
+#: Largest relative baud mismatch a UART still receives correctly.
+BAUD_TOLERANCE = 0.03
+
+#: A receiver of bytes: ``sink(data, t_first, byte_time)``; byte k of ``data``
+#: has fully arrived at ``t_first + k * byte_time``.
+Sink = Callable[[bytes, float, float], None]
+
+
+class EventLoop:
+    """Timed callbacks run in time order (ties in the order scheduled).
+
+    Parameters
+    ----------
+    t0 : float
+        Initial time, s.
+    """
+
+    def __init__(self, t0: float = 0.0) -> None:
+        self._heap: list[tuple[float, int, Callable[..., None], tuple[Any, ...]]] = []
+        self._seq = itertools.count()
+        self.now = float(t0)
+        #: The time run_until is running to: events may act inline up to it.
+        self.horizon = float(t0)
+
+    def at(self, t: float, fn: Callable[..., None], *args: Any) -> None:
+        """Run ``fn(*args)`` at time ``t`` (at once on the next run if ``t`` is past)."""
+        heapq.heappush(self._heap, (max(t, self.now), next(self._seq), fn, args))
+
+    def next_time(self) -> float:
+        """Time of the earliest pending event, or ``inf``."""
+        return self._heap[0][0] if self._heap else math.inf
+
+    def run_until(self, t: float, stop: Callable[[], bool] | None = None) -> bool:
+        """Run every event due at or before ``t``; ``now`` becomes ``t``.
+
+        With ``stop``, return early (``now`` = the last event's time) as soon
+        as ``stop()`` is true after an event. Returns True if it stopped early.
+        """
+        heap = self._heap
+        self.horizon = t
+        while heap and heap[0][0] <= t:
+            te, _, fn, args = heapq.heappop(heap)
+            if te > self.now:
+                self.now = te
+            fn(*args)
+            if stop is not None and stop():
+                return True
+        if t > self.now:
+            self.now = t
+        return False
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+class EngineClock(SimClock):
+    """A simulated clock that runs an :class:`EventLoop` whenever time moves.
+
+    ``sleep_until(t)`` and ``advance(dt)`` first run every event up to the new
+    time, then call the ``on_time`` hooks (the bus advances its plant there).
+    """
+
+    def __init__(self, loop: EventLoop) -> None:
+        super().__init__(loop.now)
+        self.loop = loop
+        self.on_time: list[Callable[[float], None]] = []
+
+    def sleep_until(self, t: float) -> None:
+        if t > self._t:
+            self.loop.run_until(t)
+            self._t = float(t)
+            for hook in self.on_time:
+                hook(self._t)
+
+    def advance(self, dt: float) -> None:
+        if dt < 0:
+            raise ValueError(f"a clock cannot go back (dt = {dt})")
+        self.sleep_until(self._t + dt)
+
+
+class HostPort(Protocol):
+    """What a host (the PC, or a CM-510) plugs into: a line with a baud rate."""
+
+    loop: EventLoop
+    baudrate: float
+
+    def host_write(self, data: bytes) -> None:
+        """Start sending ``data`` now (after anything still being sent)."""
+        ...
+
+    def set_host_sink(self, sink: Sink | None) -> None:
+        """Where the bytes for the host go."""
+        ...
+
+
+def byte_time(baudrate: float) -> float:
+    """Wire time of one byte at ``baudrate`` bit/s, s."""
+    return BITS_PER_BYTE / baudrate
+
+
+def bauds_match(a: float, b: float) -> bool:
+    """True when a UART at ``a`` bit/s reads bytes sent at ``b`` bit/s."""
+    return abs(a - b) <= BAUD_TOLERANCE * b
+
+
+def parse_ids(spec: str | Iterable[int]) -> list[int]:
+    """Servo IDs from ``"1-18"``, ``"1,3,5-7"`` or an iterable of ints.
+
+    Raises
+    ------
+    ValueError
+        Malformed text, an ID outside 0..253, or a repeated ID.
+    """
+    if isinstance(spec, str):
+        ids: list[int] = []
+        for part in spec.replace(" ", "").split(","):
+            if not part:
+                continue
+            try:
+                if "-" in part:
+                    lo_s, hi_s = part.split("-", 1)
+                    lo, hi = int(lo_s), int(hi_s)
+                    if hi < lo:
+                        raise ValueError
+                    ids.extend(range(lo, hi + 1))
+                else:
+                    ids.append(int(part))
+            except ValueError:
+                raise ValueError(
+                    f"bad servo id list {spec!r}: use numbers and ranges such as 1-18 or 1,3,5-7"
+                ) from None
+    else:
+        ids = [int(i) for i in spec]
+    if not ids:
+        raise ValueError("at least one servo id is needed (for example 1-18)")
+    bad = [i for i in ids if not 0 <= i <= 253]
+    if bad:
+        raise ValueError(f"servo ids must be 0..253, got {bad[0]}")
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise ValueError(f"servo id {dup} is listed twice; every servo needs its own id")
+    return ids
+
+
+class SimulatedBus:
+    """Simulated AX-12 servos on one Protocol 1.0 line.
+
+    Parameters
+    ----------
+    ids : str or iterable of int
+        Servo IDs, e.g. ``"1-18"`` or ``[1, 2, 3]`` (default: one servo, ID 1).
+    params : ServoParams, sequence or mapping, optional
+        One parameter set for all servos, one per servo, or ``{id: params}``
+        (missing IDs get the paper's). Default: the paper's servo.
+    baudrate : float
+        The host's line speed, bit/s (default 1 Mbps). The servos' Baud Rate
+        registers start at the nearest value 2 000 000 / (raw + 1).
+    loop : EventLoop, optional
+        Share an event loop (the CM-510 and radio do); default: a new one.
+    quantize : bool
+        Quantise the plant (10-bit position, PWM); default True.
+    q0 : float or sequence
+        Initial angles, rad (default 150 deg).
+    timing : Timing, optional
+        Servo processing times.
+    slope_law : {"params", "supply"}
+        Compliance slope -> kp mapping (see :mod:`ax12lab.sim.device`).
+
+    Attributes
+    ----------
+    servos : list of SimulatedAX12
+        In the order of ``ids``; ``servo(id)`` finds one by its current ID.
+    plant : ServoPlant
+        One plant for all servos (column i is ``servos[i]``).
+    loop : EventLoop
+    clock : EngineClock or None
+        The simulated clock when the bus created its own loop.
+    """
+
+    def __init__(
+        self,
+        ids: str | Iterable[int] = (1,),
+        params: ServoParams | Sequence[ServoParams] | Mapping[int, ServoParams] | None = None,
+        *,
+        baudrate: float = 1_000_000,
+        loop: EventLoop | None = None,
+        quantize: bool = True,
+        q0: float | Sequence[float] = CENTER_RAD,
+        timing: Timing | None = None,
+        slope_law: Literal["params", "supply"] = "params",
+    ) -> None:
+        id_list = parse_ids(ids)
+        plist = _param_list(params, id_list)
+        if baudrate <= 0:
+            raise ValueError(f"baudrate must be > 0 bit/s, got {baudrate}")
+        baud_raw = min(254, max(0, round(2_000_000 / baudrate - 1)))
+        if not bauds_match(2_000_000 / (baud_raw + 1), baudrate):
+            raise ValueError(
+                f"an AX-12 cannot run at {baudrate:g} bit/s (2 000 000 / (n + 1) for n = 0..254"
+                " must be within 3 %); use e.g. 1000000, 500000, 117647 or 57600"
+            )
+        self.plant = ServoPlant(plist, quantize=quantize, q0=q0)
+        self.servos = [
+            SimulatedAX12(i, self.plant, k, timing=timing, slope_law=slope_law, baud_raw=baud_raw)
+            for k, i in enumerate(id_list)
+        ]
+        own_loop = loop is None
+        self.loop = loop if loop is not None else EventLoop()
+        self.clock: EngineClock | None = EngineClock(self.loop) if own_loop else None
+        if self.clock is not None:
+            self.clock.on_time.append(self.advance_plant)
+        self._t0 = self.loop.now  # plant time 0
+        self.baudrate = float(baudrate)
+        self._tx_free = -math.inf
+        self._sink: Sink | None = None
+        self._parsers: dict[int, PacketParser] = {}
+        self._groups: dict[int, list[SimulatedAX12]] | None = None
+        self._groups_baud = 0.0
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self.packets_in = 0
+        self.parse_errors = 0
+
+    # ----------------------------------------------------------------- time
+    @property
+    def now(self) -> float:
+        """Current bus time, s."""
+        return self.loop.now
+
+    def advance_plant(self, t: float | None = None) -> None:
+        """Advance the plant to bus time ``t`` (default now) and refresh the servos."""
+        t = self.loop.now if t is None else t
+        self.plant.advance_to(t - self._t0)
+
+    def run_until(self, t: float) -> None:
+        """Run the bus up to time ``t`` (through the clock when it has one)."""
+        if self.clock is not None:
+            self.clock.sleep_until(t)
+        else:
+            self.loop.run_until(t)
+            self.advance_plant(t)
+
+    def servo(self, servo_id: int) -> SimulatedAX12:
+        """The servo whose ID register is ``servo_id`` now.
+
+        Raises
+        ------
+        KeyError
+            No servo has that ID.
+        """
+        for s in self.servos:
+            if s.id == servo_id:
+                return s
+        raise KeyError(f"no simulated servo has id {servo_id}; ids: {[s.id for s in self.servos]}")
+
+    @property
+    def ids(self) -> list[int]:
+        """Current IDs of the servos, in plant-column order."""
+        return [s.id for s in self.servos]
+
+    # ------------------------------------------------------------- host side
+    def set_host_sink(self, sink: Sink | None) -> None:
+        """Where status bytes for the host go (None drops them)."""
+        self._sink = sink
+
+    def host_write(self, data: bytes) -> None:
+        """The host starts sending ``data`` at the bus's current time."""
+        if not data:
+            return
+        bt = byte_time(self.baudrate)
+        start = max(self.loop.now, self._tx_free)
+        self._tx_free = start + len(data) * bt
+        self.bytes_in += len(data)
+        self.loop.at(start + bt, self._deliver, bytes(data), 0, bt, self.baudrate)
+
+    def _deliver(self, data: bytes, i: int, bt: float, baud: float) -> None:
+        # Byte i of data has just arrived (at loop.now). Feed it, and with it
+        # every following byte that arrives before any other event is due and
+        # within the time being run to; the rest comes back as a new event.
+        # Each packet found is stamped with the arrival time of its last byte.
+        loop = self.loop
+        t = loop.now
+        n = len(data)
+        more = n - 1 - i
+        if more > 0:
+            horizon = loop.horizon
+            more = min(more, math.floor((horizon - t) / bt + 1e-9)) if horizon < math.inf else more
+            t_evt = loop.next_time()
+            if t_evt < math.inf:
+                more = min(more, math.ceil((t_evt - t) / bt - 1e-9) - 1)
+            more = max(0, more)
+        j = i + 1 + more
+        chunk = data[i:j]
+        for raw, members in self._listeners(baud).items():
+            parser = self._parsers.get(raw)
+            if parser is None:
+                parser = self._parsers[raw] = PacketParser("instruction")
+            end = -parser.buffered  # chunk index just past the last byte consumed
+            for ev in parser.feed(chunk):
+                if isinstance(ev, ParseError):
+                    end += ev.discarded
+                else:
+                    end += 6 + len(ev.params)
+                self._dispatch(ev, members, t + (end - 1) * bt)
+        if j < n:
+            loop.at(t + (j - i) * bt, self._deliver, data, j, bt, baud)
+
+    def _listeners(self, baud: float) -> dict[int, list[SimulatedAX12]]:
+        # Servos that hear a byte sent at `baud`, grouped by their Baud Rate
+        # register (one parser per group); cached until a baud changes.
+        if self._groups is None or self._groups_baud != baud:
+            groups: dict[int, list[SimulatedAX12]] = {}
+            for s in self.servos:
+                if bauds_match(s.baudrate, baud):
+                    groups.setdefault(s.baud_raw, []).append(s)
+            self._groups = groups
+            self._groups_baud = baud
+        return self._groups
+
+    def _dispatch(
+        self, ev: InstructionPacket | ParseError, members: list[SimulatedAX12], t: float
+    ) -> None:
+        if isinstance(ev, ParseError):
+            self.parse_errors += 1
+            if ev.reason != "checksum" or ev.id is None:
+                return
+            pid = ev.id
+        else:
+            self.packets_in += 1
+            pid = ev.id
+        for s in members:
+            if pid == BROADCAST_ID or s.table[3] == pid:
+                start = max(t, s.busy_until)
+                t_exec = start + s.processing_time(ev)
+                s.busy_until = t_exec
+                self.loop.at(t_exec, self._execute, s, ev)
+
+    def _execute(self, s: SimulatedAX12, ev: InstructionPacket | ParseError) -> None:
+        t = self.loop.now
+        self.advance_plant(t)
+        delay = s.return_delay_s
+        baud_before = s.baud_raw
+        out = s.execute(ev)
+        if s.baud_raw != baud_before:
+            self._groups = None
+        s.busy_until = max(s.busy_until, t + out.busy_s)
+        if out.reply is not None:
+            bt = byte_time(out.reply_baud)
+            t_first = t + delay + bt
+            self.bytes_out += len(out.reply)
+            if self._sink is not None and bauds_match(self.baudrate, out.reply_baud):
+                self._sink(out.reply, t_first, bt)
+
+
+def _param_list(
+    params: ServoParams | Sequence[ServoParams] | Mapping[int, ServoParams] | None,
+    ids: list[int],
+) -> list[ServoParams]:
+    if params is None:
+        return [ServoParams.paper()] * len(ids)
+    if isinstance(params, ServoParams):
+        return [params] * len(ids)
+    if isinstance(params, Mapping):
+        paper = ServoParams.paper()
+        return [params.get(i, paper) for i in ids]
+    plist = list(params)
+    if len(plist) != len(ids):
+        raise ValueError(f"{len(plist)} parameter sets given for {len(ids)} servos")
+    return plist

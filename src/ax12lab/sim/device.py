@@ -1,0 +1,571 @@
+"""One simulated AX-12: the control table, the instructions, the error bits.
+
+:class:`SimulatedAX12` holds the whole AX-12A control table (EEPROM and RAM,
+defaults and access rights from :mod:`ax12lab.protocol.control_table`),
+executes Protocol 1.0 instructions and produces status packets, byte for
+byte. It drives one column ``index`` of a shared
+:class:`~ax12lab.sim.plant.ServoPlant`: registers that act on the motor are
+mapped onto the plant's command arrays, and the present-value registers are
+read from the plant's state. It knows nothing of time sources or wires: the
+:class:`~ax12lab.sim.bus.SimulatedBus` decides *when* it runs (after the
+processing time :meth:`SimulatedAX12.processing_time`, and waiting out any
+EEPROM write) and when the reply leaves (after the Return Delay Time).
+
+Register -> plant mapping (what the README documents):
+
+* ``torque_enable`` 0 -> ``MODE_OFF``; 1 -> ``MODE_POSITION`` (joint mode) or
+  ``MODE_VOLTAGE`` (wheel mode: both angle limits 0, the armature voltage is
+  ``moving_speed`` / 1023 of the supply, bit 10 = clockwise = negative).
+  Writing ``goal_position`` turns the torque on (libraries that only write
+  the goal rely on this); switching the torque on without a new goal sets the
+  goal to the present position, so the servo holds instead of jumping to a
+  stale goal (reported for the same firmware family; an assumption here).
+* ``goal_position`` -> ``goal`` = counts x 300 deg / 1023 (rad).
+* compliance slope -> ``kp``. The slope is the error (counts) at which full
+  drive is reached; it acts in 7 steps (1..3 -> 2, 4..7 -> 4, ..., 128..254 ->
+  128). With ``slope_law="params"`` (default) kp = params.kp x 32 / step: the
+  default slope 32 gives the parameter set's kp (the paper's 80 V/rad) and the
+  gain halves with each doubling of the slope. With ``slope_law="supply"``
+  kp = supply_v / (step x rad per count): full supply at an error of one
+  slope, 74.2 V/rad at slope 32 and 12.15 V. CW and CCW slopes different:
+  the plant has one gain, the mean of the two. ``kd`` is the parameter set's.
+* compliance margins -> the plant's deadband (counts x rad per count).
+* ``punch`` -> minimum drive punch / 1023 x supply (V).
+* ``torque_limit`` -> ``torque_limit`` = raw / 1023 (a Shutdown error sets the
+  register to 0, as the real servo does).
+* ``moving_speed`` (joint mode) -> ``moving_speed`` = raw x 0.111 rpm (rad/s),
+  0 = no limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from ax12lab.model import ServoParams
+from ax12lab.protocol.control_table import (
+    CONTROL_TABLE,
+    CONTROL_TABLE_SIZE,
+    DIRECTION_BIT,
+    RAD_S_PER_SPEED_UNIT,
+    TORQUE_FULL_SCALE,
+    Register,
+    default_table,
+    register,
+)
+from ax12lab.protocol.packets import (
+    BROADCAST_ID,
+    ErrorFlags,
+    Instruction,
+    InstructionPacket,
+    encode_status,
+)
+from ax12lab.protocol.parser import ParseError
+from ax12lab.sim.plant import MODE_OFF, MODE_POSITION, MODE_VOLTAGE, ServoPlant
+
+#: First RAM address: below it is the EEPROM.
+RAM_START = 24
+#: Ambient (and default present) temperature, deg C.
+DEFAULT_TEMPERATURE_C = 32.0
+
+_OWNER: dict[int, Register] = {a: r for r in CONTROL_TABLE for a in r.addresses}
+_R = {r.name: r for r in CONTROL_TABLE}
+_PERSISTENT = ErrorFlags.INPUT_VOLTAGE | ErrorFlags.OVERHEATING | ErrorFlags.OVERLOAD
+
+
+@dataclass(frozen=True)
+class Timing:
+    """How long a simulated servo takes, s (defaults: the facts file's measurements).
+
+    Attributes
+    ----------
+    ping_s, read_s : float
+        From the end of the instruction packet to the reply with Return Delay
+        0: PING 18 us, READ 22 us.
+    write_s, write_per_byte_s : float
+        WRITE (and REG_WRITE, SYNC_WRITE): 24 us + 6 us per data byte.
+    other_s : float
+        ACTION, FACTORY_RESET and error replies.
+    eeprom_per_byte_s : float
+        After writing EEPROM bytes the servo is busy for this long per byte
+        (6 ms); packets arriving meanwhile are executed once it is free.
+    """
+
+    ping_s: float = 18e-6
+    read_s: float = 22e-6
+    write_s: float = 24e-6
+    write_per_byte_s: float = 6e-6
+    other_s: float = 24e-6
+    eeprom_per_byte_s: float = 6e-3
+
+
+def effective_slope(raw: int) -> int:
+    """The compliance slope step the servo uses for a register value (2..128 counts)."""
+    if raw < 4:
+        return 2
+    return 1 << min(7, int(math.log2(raw)))
+
+
+def slope_to_kp(
+    raw_slope: int,
+    params: ServoParams,
+    law: Literal["params", "supply"] = "params",
+) -> float:
+    """Proportional gain (V/rad) of a compliance slope register value.
+
+    ``"params"``: params.kp x 32 / step; ``"supply"``: supply_v / (step x rad
+    per count). See the module docstring.
+    """
+    step = effective_slope(raw_slope)
+    if law == "params":
+        return params.kp * 32.0 / step
+    if law == "supply":
+        return params.supply_v / (step * params.position_resolution_rad)
+    raise ValueError(f'slope_law must be "params" or "supply", got {law!r}')
+
+
+@dataclass
+class Outcome:
+    """What executing one instruction produced.
+
+    Attributes
+    ----------
+    reply : bytes or None
+        The status packet to send, or None (broadcast, Status Return Level).
+    reply_baud : float
+        Line speed of the reply, bit/s (the baud *before* a baud change).
+    busy_s : float
+        How long the servo stays busy after executing (EEPROM writes), s.
+    """
+
+    reply: bytes | None
+    reply_baud: float
+    busy_s: float = 0.0
+
+
+class SimulatedAX12:
+    """A simulated AX-12A servo in one column of a shared plant.
+
+    Parameters
+    ----------
+    servo_id : int
+        Initial ID (0..253), written to the table's ``id`` register.
+    plant : ServoPlant
+        The plant holding this servo's motor.
+    index : int
+        This servo's column in ``plant``.
+    timing : Timing
+        Processing times.
+    slope_law : {"params", "supply"}
+        Compliance slope -> kp mapping (see :func:`slope_to_kp`).
+    baud_raw : int
+        Initial Baud Rate register value (1 = 1 Mbps).
+
+    Attributes
+    ----------
+    table : bytearray
+        The control table, raw bytes (``CONTROL_TABLE_SIZE`` of them).
+    temperature_c : float
+        Internal temperature, deg C: what Present Temperature reports. Set it
+        above the Temperature Limit to provoke an overheating error.
+    input_voltage_v : float
+        What Present Voltage reports, V (default the plant's supply). Outside
+        the voltage limits it sets the input-voltage error.
+    faults : ErrorFlags
+        Injected persistent errors (use it for OVERLOAD, which the plant
+        cannot produce without an external load).
+    alarm_led : bool
+        True once an error in the Alarm LED mask occurred (the LED blinks).
+    """
+
+    def __init__(
+        self,
+        servo_id: int,
+        plant: ServoPlant,
+        index: int,
+        *,
+        timing: Timing | None = None,
+        slope_law: Literal["params", "supply"] = "params",
+        baud_raw: int = 1,
+    ) -> None:
+        if not 0 <= servo_id <= 253:
+            raise ValueError(f"servo id must be 0..253, got {servo_id}")
+        if not 0 <= index < plant.n:
+            raise ValueError(f"index {index} is not a column of a plant of {plant.n} servos")
+        slope_to_kp(32, plant.params[index], slope_law)  # validates slope_law
+        self.plant = plant
+        self.index = index
+        self.params: ServoParams = plant.params[index]
+        self.timing = timing or Timing()
+        self.slope_law = slope_law
+        self._temperature_c = DEFAULT_TEMPERATURE_C
+        self._input_voltage_v = self.params.supply_v
+        self._faults = ErrorFlags(0)
+        self.alarm_led = False
+        self.busy_until = -math.inf
+        self.table = default_table()
+        self._set("id", servo_id)
+        self._set("baud_rate", baud_raw)
+        self._power_on_ram()
+
+    # ------------------------------------------------- conditions (settable)
+    @property
+    def temperature_c(self) -> float:
+        """Internal temperature, deg C (setting it acts at once: Alarm LED, Shutdown)."""
+        return self._temperature_c
+
+    @temperature_c.setter
+    def temperature_c(self, value: float) -> None:
+        self._temperature_c = float(value)
+        self.check_conditions()
+
+    @property
+    def input_voltage_v(self) -> float:
+        """Supply voltage the servo measures, V (setting it acts at once)."""
+        return self._input_voltage_v
+
+    @input_voltage_v.setter
+    def input_voltage_v(self, value: float) -> None:
+        self._input_voltage_v = float(value)
+        self.check_conditions()
+
+    @property
+    def faults(self) -> ErrorFlags:
+        """Injected persistent errors, e.g. ``ErrorFlags.OVERLOAD`` (acts at once)."""
+        return self._faults
+
+    @faults.setter
+    def faults(self, value: ErrorFlags | int) -> None:
+        self._faults = ErrorFlags(value)
+        self.check_conditions()
+
+    # ------------------------------------------------------------- registers
+    def get(self, name: str | int) -> int:
+        """Raw value of a register (present values read from the plant as it is now)."""
+        r = _R.get(name) if isinstance(name, str) else None  # type: ignore[arg-type]
+        if r is None:
+            r = register(name)
+        if 36 <= r.address <= 46:
+            self._refresh_present()
+        return int.from_bytes(self.table[r.address : r.address + r.size], "little")
+
+    def _set(self, name: str, value: int) -> None:
+        r = _R[name]
+        self.table[r.address : r.address + r.size] = int(value).to_bytes(r.size, "little")
+
+    @property
+    def id(self) -> int:
+        """Current ID (the ``id`` register)."""
+        return self.table[3]
+
+    @property
+    def baud_raw(self) -> int:
+        """Baud Rate register value."""
+        return self.table[4]
+
+    @property
+    def baudrate(self) -> float:
+        """Line speed the servo listens and replies at, bit/s."""
+        return 2_000_000 / (self.table[4] + 1)
+
+    @property
+    def return_delay_s(self) -> float:
+        """Return Delay Time, s (register x 2 us)."""
+        return self.table[5] * 2e-6
+
+    @property
+    def status_return_level(self) -> int:
+        """Status Return Level register (0, 1 or 2)."""
+        return self.table[16]
+
+    @property
+    def locked(self) -> bool:
+        """True once Lock was set: EEPROM writes are refused until power off."""
+        return self.table[47] == 1
+
+    @property
+    def registered(self) -> bool:
+        """True while a REG_WRITE waits for ACTION."""
+        return self.table[44] == 1
+
+    @property
+    def wheel_mode(self) -> bool:
+        """True when both angle limits are 0 (endless turn)."""
+        return self.get("cw_angle_limit") == 0 and self.get("ccw_angle_limit") == 0
+
+    def _power_on_ram(self) -> None:
+        # RAM defaults; goal = present position so enabling torque holds still.
+        fresh = default_table()
+        self.table[RAM_START:] = fresh[RAM_START:]
+        self._set("torque_limit", self.get("max_torque"))
+        self._pending: tuple[int, bytes] | None = None
+        self._refresh_present()
+        self._set("goal_position", self.get("present_position"))
+        self._apply_to_plant()
+
+    def power_cycle(self) -> None:
+        """Power off and on: RAM back to defaults, EEPROM kept, Lock released."""
+        self.alarm_led = False
+        self._power_on_ram()
+
+    # ------------------------------------------------------- plant coupling
+    def _apply_to_plant(self) -> None:
+        p = self.plant
+        i = self.index
+        prm = self.params
+        res = prm.position_resolution_rad
+        torque_on = self.table[24] == 1
+        speed_raw = self.get("moving_speed")
+        if not torque_on:
+            p.mode[i] = MODE_OFF
+        elif self.wheel_mode:
+            p.mode[i] = MODE_VOLTAGE
+            mag = (speed_raw & 0x3FF) / TORQUE_FULL_SCALE * prm.supply_v
+            p.voltage[i] = -mag if speed_raw & DIRECTION_BIT else mag
+        else:
+            p.mode[i] = MODE_POSITION
+        p.goal[i] = self.get("goal_position") * res
+        kp_cw = slope_to_kp(self.table[28], prm, self.slope_law)
+        kp_ccw = slope_to_kp(self.table[29], prm, self.slope_law)
+        p.kp[i] = 0.5 * (kp_cw + kp_ccw)
+        p.kd[i] = prm.kd
+        p.torque_limit[i] = self.get("torque_limit") / TORQUE_FULL_SCALE
+        p.moving_speed[i] = 0.0 if self.wheel_mode else (speed_raw & 0x3FF) * RAD_S_PER_SPEED_UNIT
+        # The plant's deadband is -margin_cw <= goal - q <= margin_ccw: its
+        # margin_cw bounds q *above* the goal (the CCW side, where counts are
+        # higher), so the CCW register goes there. A hair over the count keeps
+        # an error of exactly N counts inside an N-count margin despite rounding.
+        m_cw, m_ccw = self.table[26], self.table[27]
+        p.margin_cw[i] = m_ccw * res + 1e-9 if m_ccw else 0.0
+        p.margin_ccw[i] = m_cw * res + 1e-9 if m_cw else 0.0
+        p.punch[i] = self.get("punch") / TORQUE_FULL_SCALE * prm.supply_v
+
+    def _refresh_present(self) -> None:
+        p = self.plant
+        i = self.index
+        prm = self.params
+        q = float(p.q[i])
+        c = math.floor(q / prm.position_resolution_rad + 0.5)
+        self._set("present_position", min(max(c, 0), prm.position_max_count))
+        w = float(p.w[i])
+        mag = min(0x3FF, round(abs(w) / RAD_S_PER_SPEED_UNIT))
+        self._set("present_speed", mag | (DIRECTION_BIT if w < 0 and mag else 0))
+        v = float(p.v[i])
+        lmag = min(0x3FF, round(abs(v) / prm.supply_v * TORQUE_FULL_SCALE))
+        self._set("present_load", lmag | (DIRECTION_BIT if v < 0 and lmag else 0))
+        self._set("present_voltage", min(255, max(0, round(self._input_voltage_v * 10))))
+        self._set("present_temperature", min(255, max(0, round(self._temperature_c))))
+        self._set("moving", 1 if self._is_moving(c, mag) else 0)
+
+    def _is_moving(self, counts: int, speed_mag: int) -> bool:
+        if self.table[24] != 1:
+            return speed_mag > 0
+        if self.wheel_mode:
+            return speed_mag > 0
+        goal = self.get("goal_position")
+        i = self.index
+        if abs(float(self.plant.setpoint[i]) - goal * self.params.position_resolution_rad) > (
+            0.5 * self.params.position_resolution_rad
+        ):
+            return True
+        margin = self.table[26] if counts < goal else self.table[27]
+        return speed_mag > 0 or abs(counts - goal) > margin
+
+    def conditions(self) -> ErrorFlags:
+        """Persistent errors now: input voltage, overheating, injected faults."""
+        err = self._faults & _PERSISTENT
+        volts = round(self._input_voltage_v * 10)
+        if volts < self.table[12] or volts > self.table[13]:
+            err |= ErrorFlags.INPUT_VOLTAGE
+        if round(self._temperature_c) > self.table[11]:
+            err |= ErrorFlags.OVERHEATING
+        return err
+
+    def check_conditions(self) -> ErrorFlags:
+        """Act on persistent errors (Alarm LED, Shutdown) without a packet; returns them."""
+        err = self.conditions()
+        if err:
+            self._raise_errors(err)
+        return err
+
+    def update(self) -> ErrorFlags:
+        """Refresh present values from the plant and act on persistent errors.
+
+        Call with the plant advanced to now. Returns the persistent errors.
+        """
+        self._refresh_present()
+        err = self.conditions()
+        if err:
+            self._raise_errors(err)
+        return err
+
+    def _raise_errors(self, err: ErrorFlags) -> None:
+        if err & self.table[17]:
+            self.alarm_led = True
+        if err & self.table[18] and self.get("torque_limit") != 0:
+            self._set("torque_limit", 0)
+            self._apply_to_plant()
+
+    # ---------------------------------------------------------- instructions
+    def processing_time(self, packet: InstructionPacket | ParseError) -> float:
+        """Time from the end of ``packet`` to executing it, s (Return Delay not included)."""
+        t = self.timing
+        if isinstance(packet, ParseError):
+            return t.other_s
+        code = packet.instruction
+        if code == Instruction.PING:
+            return t.ping_s
+        if code == Instruction.READ:
+            return t.read_s
+        if code in (Instruction.WRITE, Instruction.REG_WRITE):
+            return t.write_s + t.write_per_byte_s * max(0, len(packet.params) - 1)
+        if code == Instruction.SYNC_WRITE and len(packet.params) >= 2:
+            return t.write_s + t.write_per_byte_s * packet.params[1]
+        return t.other_s
+
+    def execute(self, packet: InstructionPacket | ParseError) -> Outcome:
+        """Execute one packet addressed to this servo (its ID or broadcast).
+
+        The plant must be advanced to the execution time first. Returns the
+        reply (if any) and how long the servo is then busy.
+        """
+        baud = self.baudrate
+        old_id = self.table[3]
+        if (
+            not isinstance(packet, ParseError)
+            and packet.instruction == Instruction.READ
+            and len(packet.params) == 2
+            and packet.params[0] + packet.params[1] > 36
+        ):
+            self._refresh_present()  # only a READ of present values needs them
+        busy = 0.0
+        if isinstance(packet, ParseError):
+            if packet.reason != "checksum" or packet.id is None:
+                return Outcome(None, baud)
+            err = ErrorFlags.CHECKSUM
+            data = b""
+            code = packet.instruction
+            broadcast = packet.id == BROADCAST_ID
+        else:
+            code = packet.instruction
+            broadcast = packet.id == BROADCAST_ID
+            err, data, busy = self._dispatch(packet)
+        err |= self.conditions()
+        if err:
+            self._raise_errors(err)
+        reply = None
+        if not broadcast and self._replies_to(code):
+            reply = encode_status(old_id, err, data)
+        return Outcome(reply, baud, busy)
+
+    def _replies_to(self, code: int | None) -> bool:
+        level = self.status_return_level
+        if code == Instruction.PING:
+            return True
+        if code == Instruction.READ:
+            return level >= 1
+        return level >= 2
+
+    def _dispatch(self, pkt: InstructionPacket) -> tuple[ErrorFlags, bytes, float]:
+        code = pkt.instruction
+        params = pkt.params
+        none = ErrorFlags(0)
+        if code == Instruction.PING:
+            return none, b"", 0.0
+        if code == Instruction.READ:
+            if len(params) != 2:
+                return ErrorFlags.INSTRUCTION, b"", 0.0
+            addr, n = params
+            if n == 0 or addr + n > CONTROL_TABLE_SIZE:
+                return ErrorFlags.RANGE, b"", 0.0
+            return none, bytes(self.table[addr : addr + n]), 0.0
+        if code == Instruction.WRITE:
+            if len(params) < 2:
+                return ErrorFlags.INSTRUCTION, b"", 0.0
+            err, busy = self._write(params[0], params[1:])
+            return err, b"", busy
+        if code == Instruction.REG_WRITE:
+            if len(params) < 2:
+                return ErrorFlags.INSTRUCTION, b"", 0.0
+            err = self._check_write(params[0], params[1:])
+            if not err:
+                self._pending = (params[0], bytes(params[1:]))
+                self.table[44] = 1
+            return err, b"", 0.0
+        if code == Instruction.ACTION:
+            if self._pending is None:
+                return ErrorFlags.INSTRUCTION, b"", 0.0
+            addr, data = self._pending
+            self._pending = None
+            self.table[44] = 0
+            err, busy = self._write(addr, data)
+            return err, b"", busy
+        if code == Instruction.FACTORY_RESET:
+            before = bytes(self.table[:RAM_START])
+            self.table[:RAM_START] = default_table()[:RAM_START]
+            changed = sum(a != b for a, b in zip(before, self.table[:RAM_START], strict=True))
+            self._power_on_ram()
+            return none, b"", changed * self.timing.eeprom_per_byte_s
+        if code == Instruction.SYNC_WRITE:
+            return self._sync_write(pkt)
+        return ErrorFlags.INSTRUCTION, b"", 0.0
+
+    def _sync_write(self, pkt: InstructionPacket) -> tuple[ErrorFlags, bytes, float]:
+        params = pkt.params
+        if pkt.id != BROADCAST_ID or len(params) < 2:
+            return ErrorFlags.INSTRUCTION, b"", 0.0
+        addr, n = params[0], params[1]
+        body = params[2:]
+        if n == 0 or len(body) % (n + 1):
+            return ErrorFlags.INSTRUCTION, b"", 0.0
+        for k in range(0, len(body), n + 1):
+            if body[k] == self.id:
+                err, busy = self._write(addr, body[k + 1 : k + 1 + n])
+                return err, b"", busy
+        return ErrorFlags(0), b"", 0.0
+
+    def _check_write(self, addr: int, data: bytes) -> ErrorFlags:
+        """Validate a write of ``data`` at ``addr``; RANGE or ANGLE_LIMIT or 0."""
+        end = addr + len(data)
+        if end > CONTROL_TABLE_SIZE:
+            return ErrorFlags.RANGE
+        new = bytearray(self.table)
+        new[addr:end] = data
+        touched = {r.name: r for a in range(addr, end) if (r := _OWNER.get(a)) is not None}
+        for r in touched.values():
+            if not r.writable:
+                return ErrorFlags.RANGE
+            if r.area == "EEPROM" and self.locked:
+                return ErrorFlags.RANGE
+            value = int.from_bytes(new[r.address : r.address + r.size], "little")
+            if not r.minimum <= value <= r.maximum:
+                return ErrorFlags.RANGE
+        if self.locked and "lock" in touched and new[47] == 0:
+            return ErrorFlags.RANGE
+        if "goal_position" in touched:
+            cw = int.from_bytes(new[6:8], "little")
+            ccw = int.from_bytes(new[8:10], "little")
+            goal = int.from_bytes(new[30:32], "little")
+            if not (cw == 0 and ccw == 0) and not cw <= goal <= ccw:
+                return ErrorFlags.ANGLE_LIMIT
+        return ErrorFlags(0)
+
+    def _write(self, addr: int, data: bytes) -> tuple[ErrorFlags, float]:
+        err = self._check_write(addr, data)
+        if err:
+            return err, 0.0
+        end = addr + len(data)
+        eeprom_bytes = max(0, min(end, RAM_START) - addr)
+        was_on = self.table[24] == 1
+        self.table[addr:end] = data
+        goal_written = addr <= 31 and end > 30
+        if goal_written:  # torque comes on with a goal
+            self.table[24] = 1
+        elif not was_on and self.table[24] == 1:
+            # Torque switched on without a new goal: hold where the shaft is
+            # rather than jump to a stale goal.
+            self._refresh_present()
+            self._set("goal_position", self.get("present_position"))
+        self._apply_to_plant()
+        return ErrorFlags(0), eeprom_bytes * self.timing.eeprom_per_byte_s

@@ -1,0 +1,163 @@
+"""The periodic loop over a bare simulated plant: recording, schedule, loss, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ax12lab.control.channels import PlantChannel
+from ax12lab.control.controllers import make_controller
+from ax12lab.control.loop import COLUMNS, STATUS_MISSING, STATUS_OK, run_loop
+from ax12lab.control.reference import Harmonics, Sine
+from ax12lab.control.tracking import loop_metrics, run_tracking
+from ax12lab.model import ServoParams
+from ax12lab.recording import read_recording, sidecar_path
+
+P = ServoParams.paper()
+REF = Sine.paper()
+
+
+def _channel(**kw) -> PlantChannel:
+    opts = {"forward_latency_s": 0.004, "return_latency_s": 0.004, "jitter_s": 0.001}
+    opts.update(kw)
+    return PlantChannel(P, q0=REF.offset_rad, **opts)
+
+
+def test_recording_has_one_row_per_sample_and_a_complete_sidecar(tmp_path):
+    ch = _channel(loss=0.1, seed=3)
+    ctrl = make_controller("feedforward", P)
+    path = tmp_path / "run.csv"
+    res = run_loop(ch, ctrl, REF, period_s=0.01, duration_s=1.0, recording=path)
+    rec = read_recording(path, required=COLUMNS)
+    assert len(rec) == res.samples == 100
+    meta = json.loads(sidecar_path(path).read_text())
+    assert meta["complete"] is True and meta["stopped_by"] == "completed"
+    assert meta["controller"] == "feedforward" and meta["link"] == "plant"
+    assert meta["missed"] == res.missed > 0
+    missing = rec["status"] == STATUS_MISSING
+    assert missing.sum() == res.missed
+    assert np.all(np.isnan(rec["q_meas"][missing]))
+    ok = rec["status"] == STATUS_OK
+    assert np.all(np.isfinite(rec["q_meas"][ok]))
+    # Measured positions are on the 0.29 deg count grid; goals are what was sent.
+    counts = rec["q_meas"][ok] / P.position_resolution_rad
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    np.testing.assert_allclose(rec["goal"], res.goal, rtol=0, atol=0)
+    # Simulated clock: the schedule is kept exactly, lost replies or not.
+    np.testing.assert_allclose(rec["t_send"], np.arange(100) * 0.01, atol=1e-12)
+    assert ch.torque_enabled is False
+
+
+def test_replies_arrive_after_their_goal_with_the_link_latency():
+    res = run_loop(_channel(), make_controller("internal", P), REF, duration_s=0.5)
+    ok = res.status == STATUS_OK
+    # Streaming relay: sample k uses the reply to goal k-1, 8..10 ms after it was sent.
+    lat = res.t_reply[ok] - (res.t_send[ok] - 0.01)
+    assert np.all((lat >= 0.008 - 1e-12) & (lat <= 0.010 + 1e-12))
+    assert res.status[0] != STATUS_OK and res.missed == 0
+
+
+def test_runs_are_deterministic():
+    a = run_tracking("preview", link="plant", duration_s=1.5, seed=7)
+    b = run_tracking("preview", link="plant", duration_s=1.5, seed=7)
+    np.testing.assert_array_equal(a.loop.goal, b.loop.goal)
+    np.testing.assert_array_equal(a.loop.q_meas, b.loop.q_meas)
+    assert a.metrics == b.metrics
+
+
+class _InterruptAt:
+    """Wraps a channel; Ctrl-C (KeyboardInterrupt) arrives during sample ``k``."""
+
+    def __init__(self, inner: PlantChannel, k: int) -> None:
+        self.inner, self.k, self.calls, self.torque_off_calls = inner, k, 0, 0
+        self.clock, self.goal_latency_s, self.name = inner.clock, inner.goal_latency_s, "plant"
+        self.streaming = True
+
+    def measure(self, deadline):
+        if self.calls == self.k:
+            raise KeyboardInterrupt
+        self.calls += 1
+        return self.inner.measure(deadline)
+
+    def send_goal(self, g):
+        self.inner.send_goal(g)
+
+    def torque_off(self):
+        self.torque_off_calls += 1
+        self.inner.torque_off()
+
+    def close(self):
+        self.inner.close()
+
+
+def test_ctrl_c_stops_turns_torque_off_and_leaves_the_file_complete(tmp_path):
+    ch = _InterruptAt(_channel(), 57)
+    path = tmp_path / "cut.csv"
+    with pytest.raises(KeyboardInterrupt) as info:
+        run_loop(ch, make_controller("preview", P, lead_s=0.0045), REF, recording=path)
+    res = info.value.loop_result
+    assert res.samples == 57 and res.stopped_by == "KeyboardInterrupt"
+    assert ch.torque_off_calls == 1 and ch.inner.torque_enabled is False
+    rec = read_recording(path, required=COLUMNS)
+    assert len(rec) == 57
+    np.testing.assert_allclose(rec["t"], np.arange(57) * 0.01, atol=1e-12)
+    meta = json.loads(sidecar_path(path).read_text())
+    assert meta["complete"] is True
+    assert meta["stopped_by"] == "KeyboardInterrupt" and meta["rows"] == 57
+
+
+def test_on_the_delayed_quantised_plant_feedforward_beats_internal_and_preview_meets_goal():
+    res = {
+        c: run_tracking(c, link="plant", duration_s=3.0)
+        for c in ("internal", "feedforward", "preview")
+    }
+    internal, ff, pv = (res[c].metrics for c in ("internal", "feedforward", "preview"))
+    assert abs(ff["amplitude_ratio"] - 1) < abs(internal["amplitude_ratio"] - 1)
+    assert abs(ff["phase_lag_deg"]) < abs(internal["phase_lag_deg"])
+    assert internal["amplitude_ratio"] > 1.15 and internal["phase_lag_deg"] > 60
+    assert abs(pv["amplitude_ratio"] - 1) < 0.02 and abs(pv["phase_lag_deg"]) < 2.0
+    assert pv["rms_error_deg"] < ff["rms_error_deg"] < internal["rms_error_deg"]
+    # The true (unquantised) angle agrees with what was measured.
+    assert abs(res["preview"].true_metrics["phase_lag_deg"]) < 2.0
+
+
+def test_preview_tracks_a_multi_harmonic_gait_joint():
+    gait = Harmonics.gait(1.5).joint(1)
+    errs = {}
+    for c in ("internal", "preview"):
+        r = run_tracking(c, link="plant", reference=gait, duration_s=3.0)
+        lp = r.loop
+        ok = lp.t_true > 1.0
+        err = lp.q_true[ok] - gait.q(lp.t_true[ok])
+        errs[c] = math.degrees(np.sqrt(np.mean(err**2)))
+    assert errs["preview"] < 0.25 * errs["internal"]
+    metrics, _ = loop_metrics(r.loop, gait)
+    assert metrics["samples"] == 300
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="period"):
+        run_loop(_channel(), make_controller("internal", P), REF, period_s=0.0)
+    with pytest.raises(ValueError, match="outside the servo's range"):
+        run_tracking("internal", link="plant", offset_rad=math.radians(298))
+    with pytest.raises(ValueError, match="unknown controller"):
+        run_tracking("pid", link="plant")
+    with pytest.raises(ValueError, match="loss"):
+        PlantChannel(P, loss=1.5)
+
+
+def test_fig6_plot_of_three_runs(tmp_path):
+    from ax12lab.plots.tracking import plot_tracking
+
+    runs = [
+        run_tracking(c, link="plant", duration_s=1.6)
+        for c in ("internal", "feedforward", "preview")
+    ]
+    out = plot_tracking(runs, tmp_path / "fig6.png", zoom_periods=1.0)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.stat().st_size > 20_000
+    with pytest.raises(ValueError, match="at least one run"):
+        plot_tracking([], tmp_path / "empty.png")

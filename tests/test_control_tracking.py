@@ -1,0 +1,115 @@
+"""Tracking over the simulated byte-level links: the paper's Fig. 6 in numbers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ax12lab.control import run_tracking
+from ax12lab.control.channels import open_bus_channel, open_zigbee_channel
+from ax12lab.control.loop import STATUS_OK
+from ax12lab.model import ServoParams
+
+P = ServoParams.paper()
+
+
+@pytest.fixture(scope="module")
+def zigbee_runs():
+    return {c: run_tracking(c, link="zigbee") for c in ("internal", "feedforward", "preview")}
+
+
+@pytest.mark.timeout(60)
+def test_feedforward_beats_internal_in_amplitude_and_phase_over_zigbee(zigbee_runs):
+    internal = zigbee_runs["internal"].metrics
+    ff = zigbee_runs["feedforward"].metrics
+    # The internal loop overshoots (~1.25) and lags by more than the continuous
+    # model's 74 deg: the goal is held 10 ms and reaches the servo ~4.4 ms late.
+    assert internal["amplitude_ratio"] > 1.15
+    assert internal["phase_lag_deg"] > 74.0
+    assert abs(ff["amplitude_ratio"] - 1) < abs(internal["amplitude_ratio"] - 1)
+    assert 0 < ff["phase_lag_deg"] < internal["phase_lag_deg"]
+    assert ff["rms_error_deg"] < internal["rms_error_deg"]
+
+
+@pytest.mark.timeout(60)
+def test_preview_meets_its_goal_over_the_default_zigbee_link(zigbee_runs):
+    pv = zigbee_runs["preview"]
+    m = pv.metrics
+    assert abs(m["amplitude_ratio"] - 1) < 0.02, m
+    assert abs(m["phase_lag_deg"]) < 2.0, m
+    assert m["rms_error_deg"] < zigbee_runs["feedforward"].metrics["rms_error_deg"]
+    # The simulator's true angle agrees (no help from the timestamp estimate).
+    assert abs(pv.true_metrics["amplitude_ratio"] - 1) < 0.02
+    assert abs(pv.true_metrics["phase_lag_deg"]) < 2.0
+
+
+@pytest.mark.timeout(60)
+def test_zigbee_loop_period_and_round_trip_are_the_papers_10ms(zigbee_runs):
+    m = zigbee_runs["preview"].metrics
+    assert m["period_mean_s"] == pytest.approx(0.010, rel=0.2)
+    assert m["period_p99_s"] < 0.015
+    assert m["samples"] == 300
+    assert m["missed"] < 0.2 * m["samples"]
+    # A loop that waits for each reply (the paper's) runs at the round trip.
+    ch = open_zigbee_channel(None, params=P, q0=math.radians(150))
+    rt = ch.calibrate(math.radians(150), n=50)
+    assert rt == pytest.approx(0.010, rel=0.2)
+    # The relay's latency split: the goal acts ~4.4 ms after it is sent.
+    assert 0.003 < ch.goal_latency_s < 0.006
+
+
+@pytest.mark.timeout(60)
+def test_same_numbers_every_simulated_run():
+    a = run_tracking("feedforward", link="zigbee", duration_s=1.5, seed=4)
+    b = run_tracking("feedforward", link="zigbee", duration_s=1.5, seed=4)
+    np.testing.assert_array_equal(a.loop.q_meas, b.loop.q_meas)
+    np.testing.assert_array_equal(a.loop.t_reply, b.loop.t_reply)
+    c = run_tracking("feedforward", link="zigbee", duration_s=1.5, seed=5)
+    assert not np.array_equal(a.loop.t_reply, c.loop.t_reply, equal_nan=True)
+
+
+@pytest.mark.timeout(60)
+def test_lost_radio_frames_are_recorded_as_missing_and_the_schedule_holds(tmp_path):
+    from ax12lab.control.channels import ZigbeeChannel
+    from ax12lab.link import open_link
+    from ax12lab.link.zigbee import ZigbeeClient
+
+    link = open_link("sim:zigbee?ids=1&loss=0.2&seed=2", params=P, q0=math.radians(150))
+    ch = ZigbeeChannel(ZigbeeClient(link), 1, P)
+    r = run_tracking("feedforward", channel=ch, recording_path=tmp_path / "lossy.csv")
+    lp = r.loop
+    # Either way of the radio may drop a frame: about 1 - 0.8^2 = 36 % of replies.
+    assert 0.2 * lp.samples < r.metrics["missed"] < 0.55 * lp.samples
+    assert np.all(np.isnan(lp.q_meas[lp.status != STATUS_OK]))
+    sched_slip = lp.t_send - lp.t
+    assert np.all(sched_slip >= -1e-9) and np.all(sched_slip <= 0.25 * 0.01 + 1e-9)
+    assert math.isfinite(r.metrics["amplitude_ratio"])
+
+
+@pytest.mark.timeout(60)
+def test_dynamixel_bus_loop_turns_torque_off_at_the_end():
+    ch = open_bus_channel(None, params=P, q0=math.radians(150))
+    sim_bus = ch.bus.link.bus
+    r = run_tracking("preview", channel=ch, duration_s=1.5)
+    assert r.metrics["missed"] == 0
+    assert sim_bus.servo(1).get("torque_enable") == 0
+    # Over the 1 Mbps bus the goal goes out right after the READ (~0.7 ms with
+    # the factory 500 us return delay), every period alike.
+    slip = r.loop.t_send - r.loop.t
+    assert np.all((slip > 0) & (slip < 0.001))
+    assert np.ptp(slip) < 1e-6
+    assert abs(r.metrics["amplitude_ratio"] - 1) < 0.03
+
+
+@pytest.mark.timeout(60)
+def test_preview_holds_at_low_frequency_and_degrades_gracefully_when_the_supply_cannot_follow():
+    slow = run_tracking("preview", freq_hz=1.0, duration_s=4.0).metrics
+    assert abs(slow["amplitude_ratio"] - 1) < 0.02 and abs(slow["phase_lag_deg"]) < 2.0
+    # 5 deg at 8 Hz needs ~23 V of feedforward drive from a 12.15 V supply.
+    fast = {c: run_tracking(c, freq_hz=8.0) for c in ("feedforward", "preview")}
+    pv = fast["preview"]
+    assert pv.settings["controller_final"]["swing_scale"] < 0.7
+    assert pv.metrics["rms_error_deg"] < fast["feedforward"].metrics["rms_error_deg"]
+    assert abs(pv.metrics["phase_lag_deg"]) < 5.0

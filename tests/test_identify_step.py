@@ -1,0 +1,161 @@
+"""A and B from a voltage step: the paper's arithmetic, least squares, honest intervals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ax12lab.identify import IdentifyError, identify_step, paper_method
+from ax12lab.model import ServoParams
+from ax12lab.sim.camera import record_voltage_step
+
+#: Unlike the paper's servo (A 0.07, B 1.7505): slower, more damped.
+TRUE = ServoParams(A=0.1, B=2.2, name="unlike-paper")
+
+
+def _rec(seed: int, params: ServoParams = TRUE, **kw):
+    return record_voltage_step(params, 8.0, noise_deg=kw.pop("noise_deg", 0.1), seed=seed, **kw)
+
+
+def test_paper_numbers_reproduce_exactly() -> None:
+    r = paper_method(8.0, 4.57, 0.04)
+    assert round(r.B, 4) == 1.7505
+    assert round(r.A, 4) == 0.0700
+    assert r.B == 8.0 / 4.57
+    assert r.A == (8.0 / 4.57) * 0.04
+
+
+def test_paper_method_on_a_recording_uses_the_tachometer_value() -> None:
+    rec = _rec(1, ServoParams.paper())
+    res = identify_step(rec.t, voltage=8.0, q=rec.q, omega_ss=4.57)
+    assert res.paper_method.omega_ss_source == "tachometer"
+    assert res.paper_method.B == 8.0 / 4.57
+    assert res.paper_method.A == pytest.approx(res.paper_method.B * res.paper_method.tau_s)
+    # tau read from noisy Euler speeds: near the paper's 0.04 s but not exact.
+    assert 0.01 < res.paper_method.tau_s < 0.06
+
+
+@pytest.mark.timeout(60)
+def test_least_squares_within_2_percent_and_intervals_cover_over_many_seeds() -> None:
+    n = 120
+    cover = {"A": 0, "B": 0, "tau_s": 0}
+    width = []
+    for seed in range(n):
+        rec = _rec(seed)
+        res = identify_step(rec.t, voltage=rec.metadata["voltage_applied_v"], q=rec.q)
+        assert res.A == pytest.approx(TRUE.A, rel=0.02), seed
+        assert res.B == pytest.approx(TRUE.B, rel=0.02), seed
+        for k in cover:
+            lo, hi = res.ci95[k]
+            assert lo < getattr(res, k) < hi
+            cover[k] += lo <= getattr(TRUE, k) <= hi
+        width.append((res.ci95["A"][1] - res.ci95["A"][0]) / (2 * res.A))
+    for k, c in cover.items():
+        # Nominal 95 %; 120 seeds put 0.88 about 3.5 standard errors below.
+        assert c / n >= 0.88, (k, c / n)
+    # Covering by being vague is not allowed: A to about +-1 %.
+    assert float(np.mean(width)) < 0.015
+
+
+def test_least_squares_beats_the_paper_method_at_realistic_noise() -> None:
+    errs_ls, errs_paper = [], []
+    for seed in range(30):
+        rec = _rec(seed, noise_deg=0.2)
+        res = identify_step(rec.t, voltage=rec.metadata["voltage_applied_v"], q=rec.q)
+        errs_ls.append(abs(res.A / TRUE.A - 1))
+        errs_paper.append(abs(res.paper_method.A / TRUE.A - 1))
+    assert np.median(errs_ls) < 0.5 * np.median(errs_paper)
+
+
+def test_speed_column_and_negative_voltage() -> None:
+    rec = record_voltage_step(TRUE, -6.0, noise_deg=0.0, seed=0)
+    v = rec.metadata["voltage_applied_v"]
+    t = rec.t
+    res_q = identify_step(t, voltage=v, q=rec.q_true + 1e-5 * np.sin(37 * t))
+    assert res_q.B == pytest.approx(TRUE.B, rel=1e-3)
+    assert res_q.omega_ss < 0
+    tt = t[t > 0]
+    omega = -(v / TRUE.B) * np.expm1(-tt / TRUE.tau_s)
+    omega += np.random.default_rng(0).normal(0, 0.05, omega.size)
+    res_w = identify_step(tt, voltage=v, omega=omega)
+    assert res_w.signal == "omega"
+    assert res_w.A == pytest.approx(TRUE.A, rel=0.03)
+    assert res_w.B == pytest.approx(TRUE.B, rel=0.01)
+    assert np.isnan(res_w.q0)
+
+
+def test_to_dict_has_the_issue_keys() -> None:
+    rec = _rec(0)
+    d = identify_step(rec.t, voltage=8.0, q=rec.q).to_dict()
+    for key in ("A", "B", "tau_s", "omega_ss", "fit_percent", "ci95", "paper_method"):
+        assert key in d
+    for key in ("A", "B", "tau_s", "omega_ss"):
+        lo, hi = d["ci95"][key]
+        assert lo < d[key] < hi
+        assert key in d["paper_method"]
+    assert 99.0 < d["fit_percent"] <= 100.0
+
+
+def test_fit_percent_is_matlab_compare_convention() -> None:
+    from ax12lab.identify.stats import fit_percent
+
+    y = np.array([0.0, 1.0, 2.0, 3.0])
+    assert fit_percent(y, y) == 100.0
+    assert fit_percent(y, np.full(4, y.mean())) == pytest.approx(0.0)
+    yhat = y + np.array([0.1, -0.1, 0.1, -0.1])
+    expect = 100 * (1 - math.sqrt(0.04) / math.sqrt(5.0))
+    assert fit_percent(y, yhat) == pytest.approx(expect)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda t, q: (t[:8], q[:8]), "at least 10"),
+        (lambda t, q: (t, np.where(np.arange(q.size) == 40, np.nan, q)), "non-finite"),
+        (lambda t, q: (np.where(np.arange(t.size) == 30, t[29], t), q), "duplicate"),
+        (lambda t, q: (t[::-1].copy(), q), "decreasing"),
+        (lambda t, q: (t, np.full_like(q, 0.3)), "flat"),
+        (lambda t, q: (t[t < 0.06], q[t < 0.06]), "never settles"),
+        (lambda t, q: (t + 12.0, q), "starts at t = "),
+        (lambda t, q: (t, -q), "against"),
+    ],
+)
+def test_bad_input_is_a_clear_error(mutate, message: str) -> None:
+    rec = _rec(0)
+    t, q = mutate(rec.t.copy(), rec.q.copy())
+    with pytest.raises(IdentifyError, match=message):
+        identify_step(t, voltage=8.0, q=q)
+
+
+def test_no_signal_and_bad_voltage() -> None:
+    rec = _rec(0)
+    with pytest.raises(IdentifyError, match="positions q"):
+        identify_step(rec.t, voltage=8.0)
+    with pytest.raises(IdentifyError, match="voltage"):
+        identify_step(rec.t, voltage=0.0, q=rec.q)
+    with pytest.raises(IdentifyError, match="opposite sign"):
+        identify_step(rec.t, voltage=8.0, q=rec.q, omega_ss=-4.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    q=st.lists(
+        st.floats(min_value=-1e6, max_value=1e6) | st.just(math.nan) | st.just(math.inf),
+        min_size=0,
+        max_size=40,
+    ),
+    dt=st.floats(min_value=-0.01, max_value=0.05),
+    voltage=st.floats(min_value=-12, max_value=12),
+)
+def test_any_input_gives_a_result_or_an_identify_error(q, dt, voltage) -> None:
+    t = np.arange(len(q)) * dt
+    try:
+        res = identify_step(t, voltage=voltage, q=np.asarray(q, dtype=float))
+    except IdentifyError as exc:
+        assert str(exc)
+    else:
+        assert res.A > 0 and res.B > 0

@@ -1,0 +1,164 @@
+"""SerialLink over real ptys and pyserial URLs; open_link's dispatch and error messages."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import sys
+import threading
+import time
+import tty
+import types
+
+import pytest
+import serial
+
+from ax12lab.link import open_link
+from ax12lab.link.base import Link, LinkError
+from ax12lab.link.serial_link import SerialLink, _open_error
+
+pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture
+def pty_pair():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    yield master, os.ttyname(slave)
+    for fd in (master, slave):
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+
+def test_is_a_link_and_moves_bytes_both_ways(pty_pair):
+    master, path = pty_pair
+    with SerialLink(path, 1_000_000) as link:
+        assert isinstance(link, Link)
+        link.write(b"\xff\xff\x01\x02\x01\xfb")
+        assert os.read(master, 64) == b"\xff\xff\x01\x02\x01\xfb"
+        os.write(master, b"abcdef")
+        assert link.read(6, link.clock.now() + 1.0) == b"abcdef"
+
+
+def test_read_returns_partial_data_at_the_deadline(pty_pair):
+    master, path = pty_pair
+    with SerialLink(path) as link:
+        os.write(master, b"xyz")
+        t0 = time.monotonic()
+        got = link.read(10, link.clock.now() + 0.05)
+        elapsed = time.monotonic() - t0
+    assert got == b"xyz"
+    assert 0.05 <= elapsed < 0.5
+
+
+def test_read_assembles_bytes_arriving_in_pieces(pty_pair):
+    master, path = pty_pair
+
+    def dribble():
+        for b in b"012345":
+            time.sleep(0.005)
+            os.write(master, bytes([b]))
+
+    with SerialLink(path) as link:
+        t = threading.Thread(target=dribble)
+        t.start()
+        got = link.read(6, link.clock.now() + 2.0)
+        t.join()
+    assert got == b"012345"
+
+
+def test_empty_wait_does_not_burn_cpu(pty_pair):
+    _master, path = pty_pair
+    with SerialLink(path) as link:
+        c0 = time.process_time()
+        assert link.read(4, link.clock.now() + 0.3) == b""
+        assert time.process_time() - c0 < 0.1
+
+
+def test_reset_input_buffer_discards_pending(pty_pair):
+    master, path = pty_pair
+    with SerialLink(path) as link:
+        os.write(master, b"old")
+        time.sleep(0.02)
+        link.reset_input_buffer()
+        os.write(master, b"new")
+        assert link.read(3, link.clock.now() + 1.0) == b"new"
+
+
+def test_closed_link_refuses_io(pty_pair):
+    _master, path = pty_pair
+    link = SerialLink(path)
+    link.close()
+    link.close()  # idempotent
+    assert link.closed
+    with pytest.raises(LinkError, match="closed"):
+        link.write(b"x")
+    with pytest.raises(LinkError, match="closed"):
+        link.read(1, 0.0)
+
+
+def test_other_side_closing_is_a_link_error():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    link = SerialLink(path)
+    os.close(slave)
+    os.close(master)
+    with pytest.raises(LinkError, match="unplugged"):
+        link.read(1, link.clock.now() + 1.0)
+    link.close()
+
+
+def test_pyserial_url_loop():
+    link = open_link("loop://", 57_600)
+    assert isinstance(link, SerialLink)
+    link.write(b"hello")
+    assert link.read(5, link.clock.now() + 1.0) == b"hello"
+    t0 = time.monotonic()
+    assert link.read(1, link.clock.now() + 0.05) == b""
+    assert time.monotonic() - t0 >= 0.05
+    link.close()
+
+
+def test_missing_port_message():
+    with pytest.raises(LinkError, match=r"does not exist.*ls /dev/ttyUSB") as info:
+        open_link("/dev/ttyUSB_nonexistent_ax12lab")
+    assert info.value.errno == errno.ENOENT
+
+
+def test_permission_denied_message_gives_dialout_hint():
+    exc = serial.SerialException(errno.EACCES, "could not open port /dev/ttyUSB0: denied")
+    err = _open_error("/dev/ttyUSB0", exc)
+    assert isinstance(err, LinkError)
+    assert "permission denied" in str(err)
+    assert "dialout" in str(err) and "ls -l /dev/ttyUSB0" in str(err)
+
+
+def test_unknown_url_scheme_message():
+    with pytest.raises(LinkError, match="device path or a pyserial URL"):
+        open_link("nosuchscheme://x")
+
+
+def test_bad_baudrate():
+    with pytest.raises(ValueError, match="baudrate"):
+        SerialLink("loop://", 0)
+
+
+def test_sim_prefix_is_delegated(monkeypatch):
+    calls = []
+    fake = types.ModuleType("ax12lab.link.inprocess")
+
+    def open_sim_link(port, baudrate, **kw):
+        calls.append((port, baudrate, kw))
+        return "the-sim-link"
+
+    fake.open_sim_link = open_sim_link
+    monkeypatch.setitem(sys.modules, "ax12lab.link.inprocess", fake)
+    assert open_link("sim:ids=1,2", 1_000_000, seed=3) == "the-sim-link"
+    assert calls == [("sim:ids=1,2", 1_000_000, {"seed": 3})]
+
+
+def test_empty_port_is_refused():
+    with pytest.raises(LinkError, match="device path"):
+        open_link("")

@@ -1,0 +1,70 @@
+"""``ax12lab reproduce`` end to end on the in-process simulator."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    proc = subprocess.run(
+        [sys.executable, "-m", "ax12lab", "reproduce", "--out", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads(proc.stdout)
+
+
+@pytest.mark.timeout(300)
+def test_reproduce_writes_report_results_and_figures(reproduced) -> None:
+    out, results = reproduced
+    for name in ("report.md", "results.json", "fig3.png", "fig4.png", "fig6.png", "step.csv"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "results.json").read_text())["step"]["B"] == results["step"]["B"]
+    report = (out / "report.md").read_text()
+    assert "| B (paper's method, eq. 8) | 1.7505 |" in report
+    assert "| pole, real part (paper's A, B, kp, kd) | -14.6464 | -14.6464 |" in report
+    assert "![Fig. 6" in report
+
+
+@pytest.mark.timeout(300)
+def test_reproduce_identifies_the_simulated_servo(reproduced) -> None:
+    _, r = reproduced
+    assert r["step"]["B"] == pytest.approx(1.7505, rel=0.02)
+    assert r["step"]["A"] == pytest.approx(0.0700, rel=0.02)
+    assert r["pd"]["kp"] == pytest.approx(80.0, rel=0.05)
+    assert r["pd"]["kd"] == pytest.approx(0.3, rel=0.15)
+    re_, im = r["model"]["identified_poles"][0]
+    assert re_ == pytest.approx(-14.6464, rel=0.03) and im == pytest.approx(30.4687, rel=0.03)
+
+
+@pytest.mark.timeout(300)
+def test_reproduce_tracking_ranks_the_controllers(reproduced) -> None:
+    _, r = reproduced
+    tr = r["tracking"]
+    internal, ff, pv = tr["internal"], tr["feedforward"], tr["preview"]
+    assert abs(ff["amplitude_ratio"] - 1) < abs(internal["amplitude_ratio"] - 1)
+    assert abs(ff["phase_lag_deg"]) < abs(internal["phase_lag_deg"])
+    assert abs(pv["amplitude_ratio"] - 1) < 0.02
+    assert abs(pv["phase_lag_deg"]) < 2.0
+    assert ff["period_mean_s"] == pytest.approx(0.010, rel=0.2)
+    assert math.isfinite(pv["rms_error_deg"]) and pv["rms_error_deg"] < ff["rms_error_deg"]
+
+
+def test_reproduce_rejects_a_too_short_run(tmp_path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "ax12lab", "reproduce", "--out", str(tmp_path), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "too short" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,231 @@
+"""``ax12lab sim serve`` on a real pseudo-terminal, driven by real pyserial clients."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import serial
+
+from ax12lab.bus import Bus
+from ax12lab.link import open_link
+from ax12lab.link.zigbee import ZigbeeClient
+from ax12lab.protocol import PacketParser, StatusPacket, encode_ping, encode_read, encode_write
+from ax12lab.protocol.control_table import RAD_PER_COUNT
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class Served:
+    def __init__(self, proc: subprocess.Popen[str], info: dict) -> None:
+        self.proc = proc
+        self.info = info
+        self.device: str = info["device"]
+
+
+def start_server(*args: str) -> Served:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 30)
+    if not ready:
+        proc.kill()
+        pytest.fail("sim serve printed nothing within 30 s")
+    line = proc.stdout.readline()
+    if not line:
+        proc.wait(5)
+        pytest.fail(f"sim serve exited: {proc.stderr.read() if proc.stderr else ''}")
+    return Served(proc, json.loads(line))
+
+
+def stop_server(s: Served, sig: int = signal.SIGTERM) -> tuple[int, str]:
+    s.proc.send_signal(sig)
+    out, _ = s.proc.communicate(timeout=10)
+    return s.proc.returncode, out
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[Served]:
+    s = start_server("--ids", "1-3")
+    yield s
+    if s.proc.poll() is None:
+        stop_server(s)
+
+
+def ser_txrx(port: serial.Serial, packet: bytes, timeout: float = 0.1) -> StatusPacket | None:
+    """Send ``packet``; return the first status packet from its id (others are stale)."""
+    port.reset_input_buffer()
+    port.write(packet)
+    want = packet[2]
+    parser = PacketParser("status")
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        data = port.read(port.in_waiting or 1)
+        for ev in parser.feed(data):
+            if isinstance(ev, StatusPacket) and ev.id == want:
+                return ev
+    return None
+
+
+def test_first_line_symlink_and_sigterm(tmp_path: Path) -> None:
+    link = tmp_path / "ax12"
+    s = start_server("--ids", "1-18", "--link", str(link))
+    assert s.device.startswith("/dev/")
+    assert os.path.realpath(link) == s.device
+    assert s.info["ids"] == list(range(1, 19))
+    code, out = stop_server(s, signal.SIGTERM)
+    assert code == 0
+    assert json.loads(out.strip().splitlines()[-1])["bytes_received"] == 0
+    assert not link.exists() and not link.is_symlink()
+
+
+def test_human_first_line_and_sigint() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--ids", "1"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert line.split()[0].startswith("/dev/") and "1 simulated AX-12" in line
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=10)
+    assert proc.returncode == 0
+
+
+def test_bad_ids_is_a_one_line_error() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--ids", "1-x"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: --ids") and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_garbage_never_kills_it(served: Served) -> None:
+    with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
+        rng = __import__("random").Random(4)
+        for _ in range(20):
+            port.write(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+        port.write(encode_read(1, 36, 2)[:5])  # half a packet, never finished
+        port.write(b"\xff\xff\xff\xff")
+        # A header in the garbage may announce a long packet still waiting for
+        # its bytes (a real servo waits too); 260 zero bytes complete it.
+        port.write(bytes(260))
+        time.sleep(0.2)
+        port.reset_input_buffer()
+        st = ser_txrx(port, encode_ping(2))
+        assert st is not None and st.id == 2
+    assert served.proc.poll() is None
+
+
+@pytest.mark.parametrize("baud", [1_000_000, 57_600], ids=["1Mbps", "57600bps"])
+def test_reply_timing_over_pty(baud: int) -> None:
+    s = served_at(baud)
+    try:
+        with serial.Serial(s.device, baud, timeout=0.05) as port:
+            times = []
+            for _ in range(15):
+                t0 = time.perf_counter()
+                st = ser_txrx(port, encode_ping(1))
+                times.append(time.perf_counter() - t0)
+                assert st is not None
+            raw = round(2_000_000 / baud - 1)
+            expected = 6 * 10 / baud + 18e-6 + 500e-6 + 6 * 10 / (2_000_000 / (raw + 1))
+            med = statistics.median(times)
+            # Never faster than the wire and the return delay; a loaded machine
+            # adds scheduling delay, so the upper bound is generous.
+            assert med >= expected * 0.95
+            assert med <= expected + 0.02
+    finally:
+        stop_server(s)
+
+
+def served_at(baud: int) -> Served:
+    return start_server("--ids", "1", "--baud", str(baud))
+
+
+def test_plants_advance_with_wall_time(served: Served) -> None:
+    with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
+        assert ser_txrx(port, encode_write(3, 30, (800).to_bytes(2, "little"))) is not None
+        time.sleep(0.6)  # nobody talks meanwhile
+        st = ser_txrx(port, encode_read(3, 36, 2))
+        assert st is not None and abs(int.from_bytes(st.params, "little") - 800) <= 1
+
+
+def test_project_bus_over_the_pty(served: Served) -> None:
+    with Bus(open_link(served.device, 1_000_000)) as bus:
+        assert bus.ping(1) == 12
+        bus.write(2, "goal_position", 300)
+        bus.sync_write("goal_position", {1: 350})
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline:
+            if bus.read(2, "moving") == 0 and abs(bus.read(2, "present_position") - 300) <= 1:
+                break
+            time.sleep(0.05)
+        assert abs(bus.read(2, "present_position") - 300) <= 1
+        assert abs(bus.read(1, "present_position") - 350) <= 1
+
+
+def test_zigbee_served_on_a_pty() -> None:
+    s = start_server("--zigbee", "--ids", "1")
+    try:
+        assert s.info["baud"] == 57_600
+        z = ZigbeeClient(open_link(s.device, 57_600))
+        periods = []
+        for k in range(30):
+            t0 = time.perf_counter()
+            q = z.transact(1, (512 + 40 * (k % 2)) * RAD_PER_COUNT, timeout=0.1)
+            periods.append(time.perf_counter() - t0)
+            assert q is not None
+        # The simulated radio path averages ~10 ms; the pty and scheduler add a bit.
+        assert 0.007 < statistics.mean(periods) < 0.05
+        z.link.close()
+    finally:
+        assert stop_server(s)[0] == 0
+
+
+def test_follow_baud_makes_a_baud_change_work_over_the_pty() -> None:
+    s = start_server("--ids", "1", "--follow-baud")
+    try:
+        with serial.Serial(s.device, 1_000_000, timeout=0.05) as port:
+            st = ser_txrx(port, encode_write(1, 4, bytes([34])))  # servo -> 57 143 bps
+            assert st is not None and st.error == 0
+            time.sleep(0.05)
+            assert ser_txrx(port, encode_ping(1), timeout=0.05) is None  # wrong speed now
+        with serial.Serial(s.device, 57_600, timeout=0.05) as port:
+            st = ser_txrx(port, encode_ping(1), timeout=0.2)
+            assert st is not None and st.id == 1
+    finally:
+        assert stop_server(s)[0] == 0
+
+
+def test_clients_come_and_go(served: Served) -> None:
+    for k in range(4):
+        with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
+            st = ser_txrx(port, encode_ping(1 + k % 3))
+            assert st is not None and st.id == 1 + k % 3
+    # Replies nobody reads pile up in the pty without harm.
+    with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
+        for _ in range(50):
+            port.write(encode_read(1, 0, 50))
+        time.sleep(0.2)
+    assert served.proc.poll() is None
+    with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
+        assert ser_txrx(port, encode_ping(3)) is not None

@@ -1,0 +1,152 @@
+"""``ax12lab track``: JSON keys, recordings, plots, bad input, Ctrl-C on a real pty."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ax12lab.cli import cli
+from ax12lab.control.loop import COLUMNS
+from ax12lab.recording import read_recording, sidecar_path
+
+pytestmark = pytest.mark.timeout(90)
+
+KEYS = (
+    "amplitude_ratio",
+    "phase_lag_deg",
+    "rms_error_deg",
+    "period_mean_s",
+    "period_std_s",
+    "period_p99_s",
+    "samples",
+    "missed",
+)
+
+
+def _run(*args: str):
+    return CliRunner().invoke(cli, ["track", *args], catch_exceptions=False)
+
+
+def test_sim_json_has_the_issues_keys_and_is_deterministic(tmp_path):
+    a = _run("--sim", "--controller", "internal", "--json")
+    assert a.exit_code == 0, a.output
+    data = json.loads(a.output)
+    for key in KEYS:
+        assert key in data, key
+    assert data["controller"] == "internal" and data["link"] == "zigbee"
+    assert data["samples"] == 300
+    assert data["amplitude_ratio"] > 1.15 and data["phase_lag_deg"] > 60
+    b = _run("--sim", "--controller", "internal", "--json")
+    assert json.loads(b.output) == data
+
+
+def test_recording_and_plot(tmp_path):
+    out = tmp_path / "run.csv"
+    png = tmp_path / "fig6.png"
+    r = _run(
+        "--sim", "--link", "dynamixel", "--controller", "preview", "--duration", "2",
+        "-o", str(out), "--plot", str(png),
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "amplitude ratio" in r.output and "phase lag" in r.output
+    rec = read_recording(out, required=COLUMNS)
+    assert len(rec) == 200
+    meta = json.loads(sidecar_path(out).read_text())
+    assert meta["complete"] and meta["controller"] == "preview" and meta["link"] == "dynamixel"
+    assert png.stat().st_size > 10_000
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--freq", "0"], "--freq"),
+        (["--period", "-0.01"], "--period"),
+        (["--amp-deg", "20", "--offset-deg", "290"], "outside the servo's 0..300 deg"),
+        (["--sim", "--port", "/dev/ttyUSB9"], "not both"),
+        (["--duration", "0.01"], "too short"),
+        (["--params", "/nonexistent/params.json"], "params"),
+        (["--port", "/dev/does-not-exist"], "does not exist"),
+        (["--controller", "pid"], "pid"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message):
+    proc = subprocess.run(
+        [sys.executable, "-m", "ax12lab", "track", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    # One line `error: ...` (click usage errors add the usage lines above it).
+    assert "error" in proc.stderr.lower() and len(proc.stderr.strip().splitlines()) <= 4
+
+
+def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 30)
+    if not ready:
+        proc.kill()
+        pytest.fail("sim serve printed nothing within 30 s")
+    return proc, json.loads(proc.stdout.readline())["device"]
+
+
+def _rows(path: Path) -> int:
+    try:
+        return max(0, len(path.read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
+def test_ctrl_c_mid_run_on_a_pty_leaves_a_complete_recording(tmp_path):
+    server, device = _serve()
+    out = tmp_path / "cut.csv"
+    try:
+        track = subprocess.Popen(
+            [
+                sys.executable, "-m", "ax12lab", "track", "--port", device,
+                "--link", "dynamixel", "--controller", "feedforward",
+                "--duration", "30", "-o", str(out),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 40
+        while _rows(out) < 50 and time.monotonic() < deadline and track.poll() is None:
+            time.sleep(0.05)
+        assert track.poll() is None, track.communicate()
+        track.send_signal(signal.SIGINT)
+        _, err = track.communicate(timeout=20)
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.communicate(timeout=10)
+    assert track.returncode == 130, err
+    assert "interrupted" in err and "torque off" in err
+    rec = read_recording(out, required=COLUMNS)
+    meta = json.loads(sidecar_path(out).read_text())
+    assert meta["complete"] is True and meta["stopped_by"] == "KeyboardInterrupt"
+    assert meta["rows"] == len(rec) >= 50
+    assert len(rec) < 3000
+    # Wall clock on a pty: one row per 10 ms scheduled sample.
+    np.testing.assert_allclose(rec["t"], np.arange(len(rec)) * 0.01, atol=1e-9)
+    assert np.nanmean(np.diff(rec["t_send"])) == pytest.approx(0.01, rel=0.2)
