@@ -113,6 +113,40 @@ def _sdk_client(path: str) -> tuple[Any, Any, Any]:
     return port, read, ping_absent
 
 
+def _floor_client(path: str) -> tuple[Any, Any, Any]:
+    """The least any blocking client can do: os.write, poll, os.read, no parsing.
+
+    Not a peer, a yardstick: what waking up from poll() costs on this machine.
+    On an idle virtual machine that wake-up alone costs tens of microseconds
+    of CPU, which bounds how far below a spinning client's CPU a blocking one
+    can go.
+    """
+    import select
+    import tty as _tty
+
+    fd = os.open(path, os.O_RDWR | os.O_NONBLOCK | os.O_NOCTTY)
+    _tty.setraw(fd)
+    packet = bytes([0xFF, 0xFF, SERVO_ID, 4, 2, ADDR_PRESENT_POSITION, 2])
+    packet += bytes([~sum(packet[2:]) & 0xFF])
+    poller = select.poll()
+    poller.register(fd, select.POLLIN)
+
+    def read() -> bool:
+        os.write(fd, packet)
+        got = b""
+        while len(got) < 8:
+            if not poller.poll(100):
+                return False
+            got += os.read(fd, 8 - len(got))
+        return True
+
+    class _Handle:
+        def close(self) -> None:
+            os.close(fd)
+
+    return _Handle(), read, lambda: True
+
+
 def run(args: Any) -> list[dict[str, Any]]:
     quick = bool(getattr(args, "quick", False))
     n_reads = 300 if quick else 1000
@@ -121,10 +155,11 @@ def run(args: Any) -> list[dict[str, Any]]:
     server = _PtyServer()
     try:
         time.sleep(0.2)  # let the responder start
-        names = ("ax12lab", "dynamixel_sdk")
+        names = ("ax12lab", "dynamixel_sdk", "floor")
         clients = {
             "ax12lab": _ax12lab_client(server.path),
             "dynamixel_sdk": _sdk_client(server.path),
+            "floor": _floor_client(server.path),
         }
         res: dict[str, dict[str, list[float]]] = {
             n: {"rt": [], "cpu": [], "fail": [], "absent_ms": [], "absent_cpu_ms": []}
@@ -141,7 +176,7 @@ def run(args: Any) -> list[dict[str, Any]]:
                 res[name]["rt"].append(rt)
                 res[name]["cpu"].append(cpu)
                 res[name]["fail"].append(fail)
-        for name in names:
+        for name in names[:2]:
             rate, cpu, _fail = _time_loop(clients[name][2], n_absent)
             res[name]["absent_ms"].append(1e3 / rate)
             res[name]["absent_cpu_ms"].append(cpu / 1e3)
@@ -156,6 +191,15 @@ def run(args: Any) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for name in names:
         m = res[name]
+        if name == "floor":
+            rows.append(
+                {
+                    "name": "floor (raw os.write/poll/os.read, no parsing)",
+                    "round_trips_per_s": statistics.median(m["rt"]),
+                    "cpu_us_per_round_trip": statistics.median(m["cpu"]),
+                }
+            )
+            continue
         rows.append(
             {
                 "name": name,
@@ -177,6 +221,9 @@ def run(args: Any) -> list[dict[str, Any]]:
             "cpu_ratio": cpu_ratio,
             "throughput_at_least_sdk": rt_ratio >= 1.0,
             "cpu_at_most_third_of_sdk": cpu_ratio <= 1 / 3,
+            "cpu_ratio_floor_over_sdk": statistics.median(
+                a / b for a, b in zip(res["floor"]["cpu"], sdk["cpu"], strict=True)
+            ),
             "statistic": "median over rounds of the paired per-round ratios",
             "load_avg_1min": os.getloadavg()[0],
         }

@@ -13,7 +13,10 @@ Rows:
   process): achieved period mean, std, p99, max, and missed replies. At
   1 kHz the served servo's Return Delay Time is 0, else the factory 500 us
   twice per cycle (READ, then WRITE) would not fit in 1 ms; the READ may
-  take up to 0.8 of the period before it counts as missed.
+  take up to 0.8 of the period before it counts as missed. A third row at
+  1 kHz also sets Status Return Level 1 (WRITE unanswered: one round trip
+  per cycle). A cycle that starts after its READ deadline has passed
+  counts its reply as missed: a loop that cannot keep up shows it there.
 * ``wallclock-<rate>-sleep``: the same schedule with no I/O at all, the
   floor set by the OS and ``WallClock.sleep_until``.
 """
@@ -159,13 +162,20 @@ def _sleep_row(period: float, duration: float) -> dict[str, Any]:
     }
 
 
-def _pty_row(period: float, duration: float, return_delay: int | None) -> dict[str, Any]:
+def _pty_row(
+    period: float, duration: float, return_delay: int | None, srl: int = 2
+) -> dict[str, Any]:
     from ax12lab.bus import Bus
 
     args = [] if return_delay is None else ["--return-delay", str(return_delay)]
     proc, device = _serve(*args)
     try:
-        bus = Bus.open(device, 1_000_000, latency_s=0.002)
+        bus = Bus.open(device, 1_000_000, latency_s=0.002, retries=2)
+        if srl != 2:
+            # Status Return Level 1: WRITE is not answered, one transaction per cycle less.
+            bus.write(1, "status_return_level", srl)
+            time.sleep(0.05)  # EEPROM write: the servo is busy ~6 ms
+        bus.retries = 0
         ch = BusChannel(bus, 1, P)
         ctrl = make_controller("feedforward", P, period_s=period)
         # READ then WRITE must both fit in the period: allow the READ most of it.
@@ -178,9 +188,10 @@ def _pty_row(period: float, duration: float, return_delay: int | None) -> dict[s
     st = res.period_stats()
     lateness = res.t_send - res.t
     return {
-        "name": f"wallclock-{round(1 / period)}hz-pty",
+        "name": f"wallclock-{round(1 / period)}hz-pty" + ("" if srl == 2 else f"-srl{srl}"),
         "period_s": period,
         "return_delay_raw": 250 if return_delay is None else return_delay,
+        "status_return_level": srl,
         "samples": res.samples,
         "missed": res.missed,
         "send_errors": ch.send_errors,
@@ -200,10 +211,11 @@ def run(args: Any) -> list[dict[str, Any]]:
     with tempfile.TemporaryDirectory() as tmp:
         rows += _cycle_rows(300 if quick else 3000, Path(tmp))
     duration = 1.0 if quick else 5.0
-    for period, rd in ((0.01, None), (0.001, 0)):
-        rows.append(_sleep_row(period, duration))
+    for period, rd, srl in ((0.01, None, 2), (0.001, 0, 2), (0.001, 0, 1)):
+        if srl == 2:
+            rows.append(_sleep_row(period, duration))
         try:
-            rows.append(_pty_row(period, duration, rd))
+            rows.append(_pty_row(period, duration, rd, srl))
         except (OSError, RuntimeError) as exc:
             rows.append({"name": f"wallclock-{round(1 / period)}hz-pty", "error": str(exc)})
     for row in rows:

@@ -125,6 +125,9 @@ class Responder:
             return encode_status(servo.id, int(fault.value), params)
         if fault.kind == "short":
             return encode_status(servo.id, 0, params[:-1])
+        if fault.kind == "stale":
+            # The late answer to an earlier instruction, then the real reply.
+            return encode_status(servo.id, 0, b"\x01\x02\x03") + pkt
         if fault.kind == "delay":
             time.sleep(float(fault.value))
             return pkt

@@ -163,6 +163,14 @@ def test_reply_of_wrong_length_is_corrupt(bus, pty):
     pty.inject("short")
     with pytest.raises(CorruptReply, match="length"):
         bus.read(1, "present_position")
+    assert bus.stats.stale == 1
+
+
+def test_stale_reply_before_the_real_one_is_skipped(bus, pty):
+    bus.ping(1)
+    pty.inject("stale")
+    assert bus.read(1, "present_position") == 512
+    assert bus.stats.stale == 1 and bus.stats.corrupt == 0
 
 
 def test_garbage_before_reply_is_skipped_and_counted(bus, pty):
@@ -349,9 +357,9 @@ def test_echoing_adapter_is_handled_with_echo_true():
     ):
         bus.ping(1)
     # Without echo=True the echoed PING passes for a reply and the echoed READ
-    # for a reply of the wrong length: refused, not misread.
+    # for a reply of the wrong length: refused, not misread, with a hint.
     with (
         Bus.open("loop://", latency_s=FAST, auto_probe=False) as bus,
-        pytest.raises(CorruptReply, match="length"),
+        pytest.raises(CorruptReply, match="echo=True"),
     ):
         bus.ping(1)

@@ -113,3 +113,84 @@ def test_preview_holds_at_low_frequency_and_degrades_gracefully_when_the_supply_
     assert pv.settings["controller_final"]["swing_scale"] < 0.7
     assert pv.metrics["rms_error_deg"] < fast["feedforward"].metrics["rms_error_deg"]
     assert abs(pv.metrics["phase_lag_deg"]) < 5.0
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_during_a_zigbee_run_switches_the_torque_off():
+    from ax12lab.sim.plant import MODE_OFF
+
+    ch = open_zigbee_channel(None, params=P, q0=math.radians(150))
+    sim_bus = ch.client.link.bus
+    relay = ch.client.link.cm510
+
+    def interrupt(k: int, n: int) -> None:
+        if k == 120:  # right after a goal went out: its reply is still in flight
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt) as info:
+        run_tracking("preview", channel=ch, on_sample=interrupt)
+    assert info.value.loop_result.stopped_by == "KeyboardInterrupt"
+    assert info.value.loop_result.samples == 121
+    # The relay's torque-off word reached the servo: no longer holding.
+    assert relay.torque_offs == 1
+    assert sim_bus.servo(1).get("torque_enable") == 0
+    ch.clock.advance(0.002)
+    assert sim_bus.plant.mode[0] == MODE_OFF
+
+
+@pytest.mark.timeout(60)
+def test_true_position_is_the_simulators_last_completed_tick():
+    ch = open_bus_channel(None, params=P, q0=math.radians(150))
+    sim_bus = ch.bus.link.bus
+    ch.clock.sleep_until(sim_bus.plant_epoch + 0.0504)  # mid-tick
+    t, q = ch.true_position()
+    assert t == pytest.approx(sim_bus.plant_epoch + 0.050) and t == sim_bus.last_tick_time
+    assert q == float(sim_bus.plant.q[0])
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("failure", ["bad option", "calibration", "ctrl-c"])
+def test_run_tracking_closes_the_channel_it_opened_whatever_happens(monkeypatch, failure):
+    from ax12lab.control import tracking
+    from ax12lab.control.channels import ZigbeeChannel
+    from ax12lab.link.base import LinkError
+
+    opened = []
+
+    def spy(*args, **kwargs):
+        opened.append(tracking_open(*args, **kwargs))
+        return opened[-1]
+
+    tracking_open = tracking.open_channel
+    monkeypatch.setattr(tracking, "open_channel", spy)
+    kwargs: dict = {}
+    if failure == "bad option":
+        kwargs["controller_options"] = {"horizon": 0}
+        expected: type[BaseException] = ValueError
+    elif failure == "calibration":
+
+        def no_relay(self, hold_rad, n=10, timeout_s=0.05):
+            raise TimeoutError("no position word came back")
+
+        monkeypatch.setattr(ZigbeeChannel, "calibrate", no_relay)
+        expected = TimeoutError
+    else:
+
+        def stop(k, n):
+            if k == 10:
+                raise KeyboardInterrupt
+
+        kwargs["on_sample"] = stop
+        expected = KeyboardInterrupt
+    with pytest.raises(expected):
+        run_tracking("preview", link="zigbee", duration_s=0.5, **kwargs)
+    assert len(opened) == 1
+    with pytest.raises(LinkError):
+        opened[0].client.link.write(b"\x00")  # closed
+
+    # A channel passed in is the caller's: still open afterwards.
+    ch = open_zigbee_channel(None, params=P, q0=math.radians(150))
+    with pytest.raises(expected):
+        run_tracking("preview", channel=ch, duration_s=0.5, **kwargs)
+    ch.client.link.write(b"\x00")
+    ch.close()

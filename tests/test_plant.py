@@ -128,6 +128,19 @@ def test_compliance_margin_is_a_deadband() -> None:
     assert traj.v[0, 0] > 0
 
 
+def test_cw_margin_is_below_the_goal_and_ccw_margin_above() -> None:
+    res = PAPER.position_resolution_rad
+    start = 400 * res
+    for goal_counts, expect_drive in ((403, False), (397, True)):
+        plant = ServoPlant(PAPER, q0=start)
+        plant.margin_cw[:] = 4 * res  # CW side: positions below the goal
+        plant.margin_ccw[:] = 2 * res  # CCW side: positions above the goal
+        plant.goal[:] = goal_counts * res
+        traj = plant.step(5, record=True)
+        assert traj is not None
+        assert bool(np.any(traj.v != 0.0)) is expect_drive
+
+
 def test_coulomb_friction_sticks_below_breakaway_and_is_exact_above() -> None:
     p = PAPER.replace(coulomb_v=1.0)
     plant = ServoPlant(p, q0=1.0, quantize=False)

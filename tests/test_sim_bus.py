@@ -20,6 +20,7 @@ from ax12lab.protocol import (
     encode_read,
     encode_reg_write,
     encode_sync_write,
+    encode_write,
 )
 from ax12lab.protocol.control_table import RAD_PER_COUNT
 from ax12lab.protocol.packets import InstructionPacket
@@ -226,3 +227,66 @@ def test_params_file_in_the_url(tmp_path) -> None:
     assert link.bus.plant.params[0].A == 0.09 and not link.bus.plant.quantize
     with pytest.raises(ValueError, match="params file"):
         open_sim_link(f"sim:?params={tmp_path / 'missing.json'}")
+
+
+def _exec_write_goal_at(link: SimLink, t_exec: float, goal: int) -> None:
+    # WRITE goal_position is 9 bytes (90 us at 1 Mbps) and executes 24 + 6 x 2 us
+    # after its last byte: send it so that it executes at t_exec.
+    assert link.bus is not None
+    link.clock.sleep_until(t_exec - 9 * 10e-6 - 36e-6)
+    link.write(encode_write(1, 30, w16(goal)))
+    link.clock.sleep_until(t_exec)
+
+
+@pytest.mark.parametrize("frac", [0.1, 0.5, 0.9])
+def test_goal_written_mid_tick_acts_from_the_next_tick(frac: float) -> None:
+    # Real firmware reads the goal at its next 1 kHz tick: the tick under way
+    # when the WRITE executes still runs on the old goal.
+    link = open_sim_link("sim:?ids=1")
+    bus = link.bus
+    assert bus is not None
+    dt = bus.plant.dt
+    txrx(link, encode_write(1, 24, bytes([1])))  # hold 150 deg
+    k = math.ceil((link.clock.now() - bus.plant_epoch) / dt) + 5
+    t_exec = bus.plant_epoch + (k + frac) * dt
+    _exec_write_goal_at(link, t_exec, 700)
+    assert bus.servo(1).get("goal_position") == 700  # the register has it at once
+    q_hold = float(bus.plant.q[0])
+    link.clock.sleep_until(bus.plant_epoch + (k + 1) * dt)  # end of the tick under way
+    assert bus.plant.ticks == k + 1
+    assert bus.plant.v[0] == 0.0 and float(bus.plant.q[0]) == q_hold
+    link.clock.sleep_until(bus.plant_epoch + (k + 2) * dt)  # the next tick took the goal
+    assert bus.plant.v[0] == pytest.approx(12.15, abs=0.1)  # saturated drive towards 700
+    assert float(bus.plant.q[0]) > q_hold
+
+
+def test_goal_written_on_a_tick_boundary_acts_in_the_tick_it_starts() -> None:
+    link = open_sim_link("sim:?ids=1")
+    bus = link.bus
+    assert bus is not None
+    dt = bus.plant.dt
+    txrx(link, encode_write(1, 24, bytes([1])))
+    k = math.ceil((link.clock.now() - bus.plant_epoch) / dt) + 5
+    # The write executes exactly where tick k starts.
+    _exec_write_goal_at(link, bus.plant_epoch + k * dt, 700)
+    link.clock.sleep_until(bus.plant_epoch + (k + 1) * dt)
+    assert bus.plant.v[0] > 12.0
+
+
+def test_present_position_is_the_last_completed_tick() -> None:
+    link = open_sim_link("sim:?ids=1&return_delay=0")
+    bus = link.bus
+    assert bus is not None
+    dt = bus.plant.dt
+    txrx(link, encode_write(1, 30, w16(1000)))
+    link.clock.sleep_until(link.clock.now() + 0.03)  # turning at full speed now
+    k = math.ceil((link.clock.now() - bus.plant_epoch) / dt) + 2
+    link.clock.sleep_until(bus.plant_epoch + k * dt)
+    at_k = int(bus.plant.position_counts[0])
+    assert bus.last_tick_time == pytest.approx(bus.plant_epoch + k * dt)
+    # The READ executes 80 + 22 us into tick k; its reply arrives 80 us later.
+    st_, _ = txrx(link, encode_read(1, 36, 2))
+    assert st_ is not None
+    link.clock.sleep_until(bus.plant_epoch + (k + 1) * dt)
+    assert int(bus.plant.position_counts[0]) != at_k  # the shaft moved during tick k
+    assert int.from_bytes(st_.params, "little") == at_k

@@ -36,6 +36,12 @@ def link() -> SimLink:
     return open_sim_link("sim:?ids=1")
 
 
+def next_tick(link: SimLink) -> None:
+    """Run one internal tick: register changes reach the plant at the next tick boundary."""
+    assert link.bus is not None
+    link.clock.advance(link.bus.plant.dt)
+
+
 def read_reg(link: SimLink, addr: int, n: int, sid: int = 1) -> int:
     st, _ = txrx(link, encode_read(sid, addr, n))
     assert st is not None and st.error == 0, st
@@ -224,6 +230,7 @@ def test_goal_moves_plant_and_moving_flag(link: SimLink) -> None:
     plant = link.bus.plant
     assert plant.mode[0] == MODE_OFF
     txrx(link, encode_write(1, 30, w16(700)))
+    next_tick(link)
     assert plant.mode[0] == MODE_POSITION and read_reg(link, 24, 1) == 1
     assert plant.goal[0] == pytest.approx(700 * RAD_PER_COUNT)
     link.clock.advance(0.02)
@@ -244,13 +251,19 @@ def test_torque_off_and_moving_speed(link: SimLink) -> None:
     assert link.bus is not None
     plant = link.bus.plant
     txrx(link, encode_write(1, 32, w16(100)))  # 100 x 0.111 rpm
+    next_tick(link)
     assert plant.moving_speed[0] == pytest.approx(100 * 0.111 * 2 * math.pi / 60)
+    start = read_reg(link, 36, 2)
     txrx(link, encode_write(1, 30, w16(800)))
     link.clock.advance(0.5)
-    moved = read_reg(link, 36, 2) - 512
-    expected = 0.5 * 100 * 0.111 * 2 * math.pi / 60 / RAD_PER_COUNT  # 1.16 rad/s for 0.5 s
-    assert moved == pytest.approx(expected, abs=5)
+    moved = read_reg(link, 36, 2) - start
+    speed = 100 * 0.111 * 2 * math.pi / 60  # 1.16 rad/s
+    p = ServoParams.paper()
+    # The profile moves 0.5 s x speed; the PD follows a ramp B speed / kp behind.
+    expected = (0.5 * speed - p.B * speed / p.kp) / RAD_PER_COUNT
+    assert moved == pytest.approx(expected, abs=1.5)
     txrx(link, encode_write(1, 24, bytes([0])))
+    next_tick(link)
     assert plant.mode[0] == MODE_OFF
 
 
@@ -261,6 +274,7 @@ def test_wheel_mode_drives_voltage(link: SimLink) -> None:
     link.clock.advance(0.05)
     txrx(link, encode_write(1, 32, w16(0x400 | 512)))  # half speed clockwise
     txrx(link, encode_write(1, 24, bytes([1])))
+    next_tick(link)
     assert plant.mode[0] == MODE_VOLTAGE
     assert plant.voltage[0] == pytest.approx(-512 / 1023 * 12.15)
 
@@ -277,11 +291,13 @@ def test_compliance_slope_maps_to_kp() -> None:
     bus = SimulatedBus("1", slope_law="supply")
     link = SimLink.for_bus(bus)
     txrx(link, encode_write(1, 28, bytes([16, 16])))
+    next_tick(link)
     assert bus.plant.kp[0] == pytest.approx(2 * 74.18, abs=0.2)
     txrx(link, encode_write(1, 26, bytes([3, 5])))
-    # CW margin bounds positions below the goal (goal - q > 0), the plant's margin_ccw.
-    assert bus.plant.margin_ccw[0] == pytest.approx(3 * RAD_PER_COUNT)
-    assert bus.plant.margin_cw[0] == pytest.approx(5 * RAD_PER_COUNT)
+    next_tick(link)
+    # The CW margin bounds positions below the goal (goal - q > 0): the plant's margin_cw.
+    assert bus.plant.margin_cw[0] == pytest.approx(3 * RAD_PER_COUNT)
+    assert bus.plant.margin_ccw[0] == pytest.approx(5 * RAD_PER_COUNT)
 
 
 def test_return_delay_and_processing_time(link: SimLink) -> None:
@@ -320,7 +336,9 @@ def test_overheating_shuts_down_while_nobody_talks(link: SimLink) -> None:
     txrx(link, encode_write(1, 30, w16(700)))
     servo = link.bus.servo(1)
     servo.temperature_c = 80.0  # above the 70 degC limit; OVERHEATING is in the shutdown mask
-    assert servo.get("torque_limit") == 0 and link.bus.plant.torque_limit[0] == 0.0
+    assert servo.get("torque_limit") == 0  # the register at once, the motor from the next tick
+    next_tick(link)
+    assert link.bus.plant.torque_limit[0] == 0.0
     assert servo.alarm_led
 
 

@@ -229,3 +229,65 @@ def test_clients_come_and_go(served: Served) -> None:
     assert served.proc.poll() is None
     with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
         assert ser_txrx(port, encode_ping(3)) is not None
+
+
+def test_zigbee_serve_ends_with_exit_0_on_sigterm_mid_traffic() -> None:
+    s = start_server("--zigbee", "--ids", "1")
+    z = ZigbeeClient(open_link(s.device, 57_600))
+    try:
+        # A loaded machine can hold one reply back past its timeout: most is enough.
+        answered = [
+            z.transact(1, (500 + 20 * (k % 2)) * RAD_PER_COUNT, timeout=0.1) is not None
+            for k in range(10)
+        ]
+        assert sum(answered) >= 8
+        z.send_torque_off(1)
+        assert z.receive_position(z.clock.now() + 0.5) is not None
+        for k in range(5):  # goal words still in flight when the signal comes
+            z.send_goal(1, (510 + k) * RAD_PER_COUNT)
+        t0 = time.monotonic()
+        s.proc.send_signal(signal.SIGTERM)
+        out, err = s.proc.communicate(timeout=5)
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        if s.proc.poll() is None:
+            s.proc.kill()
+            s.proc.communicate()
+        z.link.close()
+    assert s.proc.returncode == 0, err
+    # The 11 words of the exchange at least (the last goals may still be in the pty).
+    assert json.loads(out.strip().splitlines()[-1])["bytes_received"] >= 11 * 6
+
+
+_STOP_IN_HANDLER = """
+import os, signal, sys, threading
+from ax12lab.sim.server import PtyServer
+
+srv = PtyServer("1", zigbee=True)
+signal.signal(signal.SIGUSR1, lambda *_: srv.stop())
+done = False
+
+def flood():
+    while not done:
+        os.kill(os.getpid(), signal.SIGUSR1)
+
+th = threading.Thread(target=flood, daemon=True)
+th.start()
+for _ in range(200_000):  # the handler keeps interrupting these calls
+    srv.stop()
+done = True
+th.join()
+srv.serve_forever(5.0)  # returns at once: stop was asked
+srv.close()
+print("ok")
+"""
+
+
+def test_stop_can_be_interrupted_by_a_signal_handler_that_calls_stop() -> None:
+    # The cause of a seen hang: stop() took a lock (threading.Event.set), a
+    # second signal's handler calling stop() inside it waited for that lock
+    # forever. It must only set a flag.
+    r = subprocess.run(
+        [sys.executable, "-c", _STOP_IN_HANDLER], capture_output=True, text=True, timeout=30
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from ax12lab.link.inprocess import open_sim_link
-from ax12lab.link.zigbee import ZigbeeClient
+from ax12lab.link.zigbee import ZigbeeClient, torque_off_word
 from ax12lab.protocol.control_table import RAD_PER_COUNT
 from ax12lab.protocol.rc100 import FrameDecoder, encode_frame, pack_word, unpack_word
 from ax12lab.sim.bus import EventLoop
+from ax12lab.sim.plant import MODE_OFF, MODE_POSITION
 from ax12lab.sim.zigbee import RadioModel, ZigbeeChannel
 
 
@@ -160,3 +161,56 @@ def test_lossy_link_drops_transactions() -> None:
     lost = sum(r is None for r in results)
     # Either direction may lose the frame: about 1 - 0.8^2 = 36 %.
     assert 0.25 * 200 < lost < 0.47 * 200
+
+
+def test_torque_off_word_switches_one_servo_off_and_is_answered() -> None:
+    link = open_sim_link("sim:zigbee?ids=1,2")
+    z = ZigbeeClient(link)
+    bus, relay = link.bus, link.cm510
+    assert bus is not None and relay is not None
+    for sid in (1, 2):
+        assert z.transact(sid, math.radians(160), timeout=0.05) is not None
+    link.clock.advance(0.5)  # at rest at the goal
+    assert [bus.servo(i).get("torque_enable") for i in (1, 2)] == [1, 1]
+    assert z.send_torque_off(1) == (63 << 10) | 1
+    got = z.receive_position(link.clock.now() + 0.05)
+    # The acknowledgement is the servo's position word, as after a goal.
+    assert got is not None and got[0] == 1
+    assert got[1] == pytest.approx(bus.servo(1).get("present_position") * RAD_PER_COUNT)
+    assert [bus.servo(i).get("torque_enable") for i in (1, 2)] == [0, 1]
+    assert relay.torque_offs == 1 and relay.relayed == 2
+    link.clock.advance(0.002)
+    assert bus.plant.mode[0] == MODE_OFF and bus.plant.mode[1] == MODE_POSITION
+    # A goal word switches it back on, as a WRITE of goal_position does.
+    assert z.transact(1, math.radians(150), timeout=0.05) is not None
+    assert bus.servo(1).get("torque_enable") == 1
+
+
+@pytest.mark.parametrize("everyone", [None, 254])
+def test_torque_off_for_every_servo_is_a_broadcast_without_reply(everyone: int | None) -> None:
+    link = open_sim_link("sim:zigbee?ids=1-3")
+    z = ZigbeeClient(link)
+    bus = link.bus
+    assert bus is not None
+    for sid in (1, 2, 3):
+        assert z.transact(sid, math.radians(140), timeout=0.05) is not None
+    assert z.send_torque_off(everyone) == (63 << 10) | 0x3FF
+    assert z.receive_word(link.clock.now() + 0.05) is None
+    assert [bus.servo(i).get("torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
+    # The relay goes on serving goal words afterwards.
+    assert z.transact(2, math.radians(150), timeout=0.05) is not None
+
+
+def test_command_id_63_is_not_a_servo() -> None:
+    link = open_sim_link("sim:zigbee?ids=1")
+    z = ZigbeeClient(link)
+    with pytest.raises(ValueError, match="reserved"):
+        z.send_goal(63, 1.0)
+    for bad in (255, -1, 1.5, True):
+        with pytest.raises(ValueError, match="0..253"):
+            torque_off_word(bad)  # type: ignore[arg-type]
+    # A command word with a value that names no servo is ignored; the relay goes on.
+    z.send_word((63 << 10) | 600)
+    assert z.receive_word(link.clock.now() + 0.05) is None
+    assert link.cm510 is not None and link.cm510.torque_offs == 0
+    assert z.transact(1, 2.0, timeout=0.05) is not None

@@ -82,6 +82,9 @@ class BusStats:
     corrupt: int = 0
     retries: int = 0
     wrong_id: int = 0
+    #: Replies of the right id but the wrong length: the late answer to an
+    #: earlier, timed-out instruction; dropped while the bus waits on.
+    stale: int = 0
     discarded_bytes: int = 0
     servo_errors: int = 0
 
@@ -517,6 +520,7 @@ class Bus:
         parser = self._parser
         expected = 6 + n_params
         received = 0
+        stale: tuple[str, bytes] | None = None
         discarded_before = parser.discarded
         try:
             first = data is None
@@ -546,6 +550,12 @@ class Bus:
                     data = None
                     events = parser.flush()
                     if not events:
+                        if stale is not None:
+                            # Only answers of the wrong length came: an echoing
+                            # adapter, or a servo that answers something else.
+                            self.stats.corrupt += 1
+                            self._dirty = True
+                            raise CorruptReply(id, instruction, stale[0], stale[1])
                         if reply == "maybe":
                             return None
                         self.stats.timeouts += 1
@@ -563,14 +573,17 @@ class Bus:
                         self.stats.wrong_id += 1
                         continue
                     if len(event.params) != n_params:
-                        self.stats.corrupt += 1
-                        self._dirty = True
-                        raise CorruptReply(
-                            id,
-                            instruction,
-                            f"length: {len(event.params)} data bytes, expected {n_params}",
+                        # A valid packet of the wrong size is not noise (the
+                        # checksum holds): it answers an earlier instruction that
+                        # timed out. Drop it and keep waiting for this one's.
+                        self.stats.stale += 1
+                        stale = (
+                            f"length: {len(event.params)} data bytes, expected {n_params} "
+                            "(a late reply to an earlier instruction, or an adapter that "
+                            "echoes what it sends: try echo=True)",
                             event.encode(),
                         )
+                        continue
                     if parser.buffered:
                         self._dirty = True
                     if event.error and check_errors:

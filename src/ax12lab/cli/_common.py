@@ -65,6 +65,30 @@ json_option = click.option(
 )
 
 
+def plot_option(metavar: str, help: str):
+    """``--plot FILE.png``: where to draw a figure (into ``plot_path``)."""
+    return click.option(
+        "--plot",
+        "plot_path",
+        type=click.Path(dir_okay=False),
+        default=None,
+        metavar=metavar,
+        help=help,
+    )
+
+
+def save_option(help: str):
+    """``--save PARAMS.json``: where to write identified parameters (into ``save_path``)."""
+    return click.option(
+        "--save",
+        "save_path",
+        type=click.Path(dir_okay=False),
+        default=None,
+        metavar="PARAMS.json",
+        help=help,
+    )
+
+
 def stderr_is_tty() -> bool:
     """True when progress bars should be drawn."""
     return sys.stderr.isatty()

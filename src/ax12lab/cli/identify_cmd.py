@@ -13,6 +13,8 @@ from ax12lab.cli._common import (
     json_option,
     load_params,
     params_option,
+    plot_option,
+    save_option,
     stderr_is_tty,
 )
 
@@ -51,22 +53,10 @@ def identify() -> None:
     default=None,
     help="Steady speed measured separately (tachometer), rad/s; used by the paper's method.",
 )
-@click.option(
-    "--plot",
-    "plot_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    metavar="FIG3.png",
-    help="Write the paper's Fig. 3 (speed against time, measured and ideal) as PNG.",
+@plot_option(
+    "FIG3.png", "Write the paper's Fig. 3 (speed against time, measured and ideal) as PNG."
 )
-@click.option(
-    "--save",
-    "save_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    metavar="PARAMS.json",
-    help="Write the identified parameters (A, B; the rest from --params).",
-)
+@save_option("Write the identified parameters (A, B; the rest from --params).")
 @params_option
 @json_option
 def step(
@@ -168,22 +158,10 @@ def _save(params: Any, path: str) -> None:
     is_flag=True,
     help="Also try a compliance-margin deadband of 1..3 counts and compare.",
 )
-@click.option(
-    "--plot",
-    "plot_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    metavar="FIG4.png",
-    help="Write the paper's Fig. 4 (position: measured, simulated, reference) as PNG.",
+@plot_option(
+    "FIG4.png", "Write the paper's Fig. 4 (position: measured, simulated, reference) as PNG."
 )
-@click.option(
-    "--save",
-    "save_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    metavar="PARAMS.json",
-    help="Write the parameters with the identified kp, kd (and friction).",
-)
+@save_option("Write the parameters with the identified kp, kd (and friction).")
 @params_option
 @json_option
 def pd(

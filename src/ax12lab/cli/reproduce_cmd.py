@@ -10,7 +10,9 @@ import click
 from ax12lab.cli._common import CliError, emit_json, json_option, load_params, params_option
 
 
-@click.command()
+@click.command(
+    short_help="The whole paper: 8 V step, 10 deg step, poles, 5 Hz tracking; writes a report."
+)
 @click.option(
     "--out",
     "out_dir",

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -93,13 +96,32 @@ def serve(
     --baud, replies come after the Return Delay Time plus the servo's
     processing time, and the motors move in real time whether or not anyone
     talks. Garbage on the line is dropped, never fatal. SIGINT / SIGTERM end
-    the server with exit code 0.
+    the server within ~10 ms with exit code 0, at any moment (also while it
+    starts, and a second signal while it stops).
 
     \b
     Examples:
       ax12lab sim serve --ids 1-18 --link /tmp/ax12
       ax12lab sim serve --zigbee --ids 1
     """
+    # Catch SIGINT / SIGTERM first, before anything slow (PtyServer loads the
+    # plant's compiled code, seconds on a cold cache): a signal that arrived
+    # before the handler would kill the process with 128 + signal. The handler
+    # only sets flags (no lock: one that interrupted a lock-taking stop() would
+    # deadlock), and it stays installed until the process exits, so a second
+    # signal while shutting down changes nothing.
+    requested: list[int] = []
+    served: list[Any] = []
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        requested.append(signum)
+        for srv in served:
+            srv.stop()
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _on_signal)
+
     from ax12lab.sim.bus import parse_ids
     from ax12lab.sim.server import PtyServer
 
@@ -120,15 +142,12 @@ def serve(
         )
     except ValueError as exc:
         raise CliError(str(exc)) from exc
+    served.append(server)
+    if requested:  # a signal came while the server was being built
+        server.stop()
     if return_delay is not None:
         for s in server.bus.servos:
             s.table[5] = return_delay
-    stop = server.stop
-
-    def _on_signal(signum: int, _frame: Any) -> None:
-        stop()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     info = {
         "device": server.device,
         "link": link_path,
@@ -147,14 +166,11 @@ def serve(
             + (f"; linked as {link_path}" if link_path else "")
             + "; Ctrl-C to stop"
         )
-    sys.stdout.write(line + "\n")
-    sys.stdout.flush()
     try:
+        _say(line)
         server.serve_forever(duration)
     finally:
         server.close()
-        for s, handler in old.items():
-            signal.signal(s, handler)
     summary = {
         "served_s": round(time.monotonic() - server.started, 3),
         "bytes_received": server.bytes_received,
@@ -164,7 +180,18 @@ def serve(
         "parse_errors": server.bus.parse_errors,
     }
     if as_json:
-        sys.stdout.write(json.dumps(summary) + "\n")
+        _say(json.dumps(summary))
     else:
-        sys.stdout.write("stopped: " + ", ".join(f"{k} {v}" for k, v in summary.items()) + "\n")
-    sys.stdout.flush()
+        _say("stopped: " + ", ".join(f"{k} {v}" for k, v in summary.items()))
+
+
+def _say(line: str) -> None:
+    """Print one line at once; a reader that went away must not change the exit code."""
+    try:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+    except OSError:  # BrokenPipeError: nobody reads stdout any more
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)

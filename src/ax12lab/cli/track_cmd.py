@@ -12,6 +12,7 @@ from ax12lab.cli._common import (
     json_option,
     load_params,
     params_option,
+    plot_option,
     stderr_is_tty,
 )
 
@@ -70,14 +71,7 @@ from ax12lab.cli._common import (
     help="Write the run as CSV (one row per sample) plus a JSON sidecar, as it goes.",
 )
 @json_option
-@click.option(
-    "--plot",
-    "plot_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    metavar="fig6.png",
-    help="Save a Fig. 6 style plot (reference and measured position) as PNG.",
-)
+@plot_option("fig6.png", "Save a Fig. 6 style plot (reference and measured position) as PNG.")
 def track(
     port: str | None,
     sim: bool,

@@ -75,6 +75,16 @@ class Channel(Protocol):
     streaming : bool
         True when positions come back on their own after each goal (the
         relay) rather than on request.
+
+    Notes
+    -----
+    Optional members the loop and ``run_tracking`` use when present:
+    ``idle_until(t)`` (wait listening, so streamed words get their arrival
+    times), ``calibrate(hold_rad)`` (measure the link latency before a run),
+    ``true_position() -> (t, q)`` (simulators: ground truth),
+    ``margin_counts`` / ``punch_v`` (the servo's compliance settings, for
+    the preview controller) and ``send_errors`` (goal writes whose status
+    reply failed).
     """
 
     clock: Clock
@@ -244,13 +254,20 @@ class PlantChannel:
         return Reading(q_rad=q, t_reply=t_arrive, t_sampled=est)
 
     def true_position(self) -> tuple[float, float]:
-        """Ground truth hardware cannot give: ``(t, q)``, the simulated shaft
-        angle q (rad) at the last internal tick t (s, channel clock) up to now."""
+        """Ground truth hardware cannot give: ``(t, q)``.
+
+        The simulated shaft angle q (rad) at the last internal tick t (s,
+        channel clock) up to now.
+        """
         self._sync(self.clock.now())
         return self._t_origin + self.plant.time, float(self.plant.q[0])
 
     def torque_off(self) -> None:
-        self._sync(self.clock.now())
+        now = self.clock.now()
+        self._sync(now)
+        # Like a goal: the servo's next tick takes it, not the one under way.
+        nxt = math.ceil((now - self._t_origin) / self.plant.dt - 1e-9)
+        self.plant.step(max(0, nxt - self.plant.ticks))
         self.plant.mode[:] = MODE_OFF
         self.torque_enabled = False
 
@@ -498,16 +515,36 @@ class ZigbeeChannel:
         self.client.send_goal(self.id, goal_to_counts(self.params, goal_rad) * self._res)
         self._in_flight = True
 
-    def torque_off(self) -> None:
-        """Stop the servo where it is: the relay carries only goal words.
+    def torque_off(self, tries: int = 2) -> None:
+        """Switch the servo's torque off through the relay; best effort, never raises.
 
-        The CM-510 relay has no torque-off word, so the last measured
-        position is sent as the goal (the servo holds still there). A real
-        torque off needs the Dynamixel bus (:class:`BusChannel`).
+        Sends the relay's torque-off command word (servo ID field 63, see
+        :mod:`ax12lab.link.zigbee`) and waits for the relay's answer, the
+        servo's position word, up to three round trips; if a goal was still
+        unanswered its position word comes first and is waited for too.
+        Without an answer (a lost word, or a relay without the command) the
+        word is sent again, ``tries`` times in all. Waiting also lets an
+        in-process simulation run until the relay has acted.
         """
-        if self._last is not None:
-            with contextlib.suppress(OSError, ValueError):
-                self.client.send_goal(self.id, self._last)
+        client = self.client
+        rt = self.round_trip_s if math.isfinite(self.round_trip_s) else 0.02
+        # Words still due: the reply to an unanswered goal, then the acknowledgement.
+        expect = 2 if self._in_flight and self._pending_word is None else 1
+        try:
+            for _ in range(tries):
+                client.send_torque_off(self.id)
+                seen = client.words_received
+                deadline = self.clock.now() + 3 * rt
+                while client.words_received - seen < expect:
+                    if client.receive_word(deadline) is None:
+                        break
+                if client.words_received - seen >= expect:
+                    break
+                expect = 1
+        except (OSError, ValueError):
+            pass
+        self._in_flight = False
+        self._pending_word = None
 
     def close(self) -> None:
         self.client.link.close()
@@ -519,7 +556,7 @@ def _attach_bus_truth(channel: Any, sim_bus: Any, servo_id: int) -> None:
     def true_position() -> tuple[float, float]:
         # The plant stands at the last whole tick; say which instant that is.
         sim_bus.advance_plant()
-        return sim_bus._t0 + sim_bus.plant.time, float(sim_bus.plant.q[col])
+        return sim_bus.last_tick_time, float(sim_bus.plant.q[col])
 
     channel.true_position = true_position
 

@@ -51,7 +51,8 @@ FACTORY_PUNCH = 32
 CONTROLLER_NAMES = ("internal", "feedforward", "preview")
 
 # Gauss-Legendre nodes on [0, 1] for the xi filter's convolution integral;
-# 8 nodes integrate e^{-a s} times a smooth reference to ~1e-13 over 10 ms.
+# 8 nodes integrate e^{-a s} times a smooth reference over 10 ms to better than
+# 1e-10 rad (tests/test_control_feedforward.py checks it against an ODE solver).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
@@ -230,9 +231,9 @@ class Preview(Controller):
     period_s : float
         Nominal PC period T, s (the loop's period).
     lead_s : float
-        Time from a sample's scheduled time to the goal reaching the servo's
-        controller, s (send latency of the link; for a Dynamixel bus about
-        the wire time, for the Zigbee path the radio and relay latency).
+        Time from sending a goal to its reaching the servo's controller, s
+        (``channel.goal_latency_s``: about the wire time on a Dynamixel bus,
+        the UARTs, radio and relay on the Zigbee path, ~4.4 ms).
     horizon : int
         Number of PC periods the least-squares prediction looks ahead
         (receding horizon; only the first goal is sent). 3 by default.
@@ -285,9 +286,10 @@ class Preview(Controller):
     The plan is linear (least squares over the horizon, a fixed gain per
     horizon shape, cached), but the model state is carried forward through
     the servo's saturation, so the next plan starts from where the
-    saturated servo really is. The model runs open loop on the goals sent (the measurements are
-    quantised to 0.29 deg and late, and the servo's loop is stable, so
-    model errors decay with its poles instead of accumulating).
+    saturated servo really is. The model state runs open loop on the goals
+    sent (the servo's loop is stable, so model errors decay with its poles
+    instead of accumulating); the measurements, quantised to 0.29 deg and
+    late, only drive the slow corrections of ``adapt``.
     """
 
     name = "preview"

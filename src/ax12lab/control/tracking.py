@@ -255,7 +255,8 @@ def run_tracking(
         Any single-joint reference instead of the sine.
     channel : Channel, optional
         An already open channel (then ``link``/``port`` are not used; it is
-        not closed here).
+        not closed here). A channel opened here is closed before returning,
+        also when the run fails or is interrupted.
     on_sample : callable, optional
         Progress callback ``(k, n)``.
     controller_options : dict, optional
@@ -295,32 +296,34 @@ def run_tracking(
             q0=float(ref.q(0.0)),
         )
     )
-    calibrate = getattr(ch, "calibrate", None)
-    if calibrate is not None:
-        # Measure the link's latency with goals that hold the start position.
-        calibrate(float(ref.q(0.0)))
-    options = dict(controller_options or {})
-    if controller == "preview":
-        # What the channel knows of the servo's compliance settings.
-        for key in ("margin_counts", "punch_v"):
-            value = getattr(ch, key, None)
-            if value is not None:
-                options.setdefault(key, value)
-    ctrl = make_controller(controller, p, period_s=period_s, lead_s=ch.goal_latency_s, **options)
-    settings = {
-        "freq_hz": ref.freq_hz,
-        "amp_rad": getattr(ref, "amplitude_rad", None),
-        "offset_rad": getattr(ref, "offset_rad", None),
-        "period_s": period_s,
-        "duration_s": duration_s,
-        "settle_s": settle_s,
-        "seed": seed,
-        "port": port,
-        "servo_id": servo_id,
-        "params": p.to_dict(),
-        **ctrl.describe(),
-    }
     try:
+        calibrate = getattr(ch, "calibrate", None)
+        if calibrate is not None:
+            # Measure the link's latency with goals that hold the start position.
+            calibrate(float(ref.q(0.0)))
+        options = dict(controller_options or {})
+        if controller == "preview":
+            # What the channel knows of the servo's compliance settings.
+            for key in ("margin_counts", "punch_v"):
+                value = getattr(ch, key, None)
+                if value is not None:
+                    options.setdefault(key, value)
+        ctrl = make_controller(
+            controller, p, period_s=period_s, lead_s=ch.goal_latency_s, **options
+        )
+        settings = {
+            "freq_hz": ref.freq_hz,
+            "amp_rad": getattr(ref, "amplitude_rad", None),
+            "offset_rad": getattr(ref, "offset_rad", None),
+            "period_s": period_s,
+            "duration_s": duration_s,
+            "settle_s": settle_s,
+            "seed": seed,
+            "port": port,
+            "servo_id": servo_id,
+            "params": p.to_dict(),
+            **ctrl.describe(),
+        }
         loop = run_loop(
             ch,
             ctrl,
@@ -332,8 +335,11 @@ def run_tracking(
             on_sample=on_sample,
         )
     finally:
-        if own:
-            ch.close()
+        # Whatever happened (calibration, a bad option, Ctrl-C), a channel
+        # opened here is released here; one passed in stays open.
+        close = getattr(ch, "close", None) if own else None
+        if close is not None:
+            close()
     metrics, true_m = loop_metrics(loop, ref, settle_s=settle_s)
     # What the controller ended with (the preview's learnt corrections).
     settings["controller_final"] = ctrl.describe()

@@ -22,12 +22,11 @@ from typing import Any
 import numpy as np
 
 from ax12lab.experiments.reproduce import (
-    CONTROLLERS,
     PAPER_STEP_TARGET_RAD,
-    TRACK_AMP_RAD,
-    TRACK_FREQ_HZ,
     TRACK_OFFSET_RAD,
+    draw_figures,
     model_summary,
+    track_all,
 )
 from ax12lab.model import PAPER_KD, PAPER_KP, PAPER_STEP_VOLTAGE, ServoParams
 from ax12lab.recording import write_recording
@@ -56,15 +55,41 @@ def _poll(bus: Any, servo_id: int, res: float, t0: float, until: float, stop_rad
     clock = bus.link.clock
     t: list[float] = []
     q: list[float] = []
+    from ax12lab.errors import BusTimeout, CorruptReply
+
     while clock.now() < until:
         t_req = clock.now()
-        raw = bus.read(servo_id, "present_position")
+        try:
+            raw = bus.read(servo_id, "present_position")
+        except (BusTimeout, CorruptReply):
+            continue  # a lost sample; the recording goes on with the next one
         t_rep = clock.now()
         t.append(0.5 * (t_req + t_rep) - t0)
         q.append(raw * res)
         if stop_rad is not None and q[-1] >= stop_rad:
             break
     return t, q
+
+
+def _record_step(
+    bus: Any,
+    servo_id: int,
+    res: float,
+    command: Callable[[], None],
+    duration_s: float,
+    stop_rad: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """50 ms at rest, then ``command()`` at t = 0, then ``duration_s`` of Present Position.
+
+    Returns times (s, t = 0 when the command was sent) and angles (rad).
+    """
+    clock = bus.link.clock
+    pre_t0 = clock.now()
+    t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
+    t0 = clock.now()
+    command()
+    t, q = _poll(bus, servo_id, res, t0, t0 + duration_s, stop_rad)
+    return np.asarray([x - (t0 - pre_t0) for x in t_pre] + t), np.asarray(q_pre + q)
 
 
 def _settle(bus: Any, servo_id: int, goal_raw: int, seconds: float) -> None:
@@ -113,7 +138,6 @@ def reproduce_hardware(
         The same layout as :func:`ax12lab.experiments.reproduce.reproduce_sim`.
     """
     from ax12lab.bus import Bus
-    from ax12lab.control import run_tracking
     from ax12lab.control.channels import BusChannel
     from ax12lab.identify import identify_pd, identify_step
     from ax12lab.servo import AX12
@@ -124,14 +148,14 @@ def reproduce_hardware(
     res = base.position_resolution_rad
     results: dict[str, Any] = {"source": f"hardware on {port}, servo {servo_id}", "files": {}}
 
-    with Bus.open(port, baudrate=baudrate) as bus, AX12(bus, servo_id) as servo:
+    # Retries: a command lost to noise is sent again (WRITEs here are idempotent).
+    with Bus.open(port, baudrate=baudrate, retries=2) as bus, AX12(bus, servo_id) as servo:
         model = bus.ping(servo_id)
         supply = servo.present_voltage
         cw_limit = bus.read(servo_id, "cw_angle_limit")
         ccw_limit = bus.read(servo_id, "ccw_angle_limit")
         results["servo"] = {"id": servo_id, "model": model, "supply_v": supply}
         base = base.replace(supply_v=supply)
-        clock = bus.link.clock
         progress(HW_STEPS[0])
 
         # Fig. 3: a constant PWM duty in wheel mode, from rest.
@@ -140,24 +164,25 @@ def reproduce_hardware(
         voltage = duty / 1023 * supply
         try:
             bus.write_block(servo_id, {"cw_angle_limit": 0, "ccw_angle_limit": 0})
-            pre_t0 = clock.now()
-            t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
-            t0 = clock.now()
-            bus.write(servo_id, "moving_speed", duty)
-            t, q = _poll(bus, servo_id, res, t0, t0 + 0.6, WHEEL_STOP_RAD)
-            t = [x - (t0 - pre_t0) for x in t_pre] + t
-            q = q_pre + q
+            t, q = _record_step(
+                bus,
+                servo_id,
+                res,
+                lambda: bus.write(servo_id, "moving_speed", duty),
+                0.6,
+                WHEEL_STOP_RAD,
+            )
         finally:
             bus.write(servo_id, "moving_speed", 0)
             bus.write_block(servo_id, {"cw_angle_limit": cw_limit, "ccw_angle_limit": ccw_limit})
         write_recording(
             out / "step.csv",
-            {"t": np.asarray(t), "q": np.asarray(q)},
+            {"t": t, "q": q},
             {"experiment": "wheel-mode step", "duty_raw": duty, "voltage_applied_v": voltage},
         )
         results["files"]["step_recording"] = "step.csv"
         progress(HW_STEPS[1])
-        step = identify_step(np.asarray(t), voltage=voltage, q=np.asarray(q))
+        step = identify_step(t, voltage=voltage, q=q)
         results["step"] = step.to_dict()
         identified = step.to_params(base.replace(kp=PAPER_KP, kd=PAPER_KD))
         progress(HW_STEPS[2])
@@ -165,23 +190,18 @@ def reproduce_hardware(
         # Fig. 4: a 10 deg step of the goal, 140 -> 150 deg.
         target = STEP_FROM_RAD + PAPER_STEP_TARGET_RAD
         _settle(bus, servo_id, round(STEP_FROM_RAD / res), 1.0)
-        pre_t0 = clock.now()
-        t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
-        t0 = clock.now()
-        bus.write(servo_id, "goal_position", round(target / res))
-        t, q = _poll(bus, servo_id, res, t0, t0 + 0.5, None)
-        t = [x - (t0 - pre_t0) for x in t_pre] + t
-        q = q_pre + q
+        goal_raw = round(target / res)
+        t, q = _record_step(
+            bus, servo_id, res, lambda: bus.write(servo_id, "goal_position", goal_raw), 0.5
+        )
         write_recording(
             out / "position_step.csv",
-            {"t": np.asarray(t), "q": np.asarray(q)},
-            {"experiment": "position step", "target_rad": round(target / res) * res},
+            {"t": t, "q": q},
+            {"experiment": "position step", "target_rad": goal_raw * res},
         )
         results["files"]["position_step_recording"] = "position_step.csv"
         progress(HW_STEPS[3])
-        pd = identify_pd(
-            np.asarray(t), np.asarray(q), target=round(target / res) * res, params=identified
-        )
+        pd = identify_pd(t, q, target=goal_raw * res, params=identified)
         results["pd"] = pd.to_dict()
         identified = pd.to_params()
         identified.save(out / "identified_params.json")
@@ -191,34 +211,31 @@ def reproduce_hardware(
         progress(HW_STEPS[4])
 
         # Fig. 6 over the bus itself (a Zigbee dongle works with `ax12lab track`).
-        runs = []
-        tracking: dict[str, Any] = {}
-        for i, name in enumerate(CONTROLLERS):
+        def channel() -> BusChannel:
             _settle(bus, servo_id, round(TRACK_OFFSET_RAD / res), 0.5)
-            run = run_tracking(
-                name,
-                params=identified,
-                channel=BusChannel(bus, servo_id, identified),
-                freq_hz=TRACK_FREQ_HZ,
-                amp_rad=TRACK_AMP_RAD,
-                offset_rad=TRACK_OFFSET_RAD,
-                period_s=0.01,
-                duration_s=duration_s,
-                recording_path=out / f"track_{name}.csv",
-            )
-            runs.append(run)
-            tracking[name] = run.to_dict()
-            results["files"][f"track_{name}"] = f"track_{name}.csv"
-            progress(HW_STEPS[5 + i])
-        results["tracking"] = tracking
+            return BusChannel(bus, servo_id, identified)
+
+        runs = track_all(
+            channel,
+            identified,
+            out,
+            results,
+            duration_s=duration_s,
+            progress=lambda name: progress(f"tracking: {name}"),
+        )
 
     if plots:
-        from ax12lab.plots.identify import plot_pd, plot_step
-        from ax12lab.plots.tracking import plot_tracking
-
-        plot_step(step, out / "fig3.png", title="Fig. 3: wheel-mode step (polled over the bus)")
-        plot_pd(pd, out / "fig4.png", title="Fig. 4: 10 deg closed-loop step (140 -> 150 deg)")
-        plot_tracking(runs, out / "fig6.png", title="Fig. 6: 5 Hz, 5 deg sine over the bus")
-        results["files"].update({"fig3": "fig3.png", "fig4": "fig4.png", "fig6": "fig6.png"})
+        draw_figures(
+            step,
+            pd,
+            runs,
+            out,
+            results,
+            titles=(
+                "Fig. 3: wheel-mode step (polled over the bus)",
+                "Fig. 4: 10 deg closed-loop step (140 -> 150 deg)",
+                "Fig. 6: 5 Hz, 5 deg sine over the bus",
+            ),
+        )
     progress(HW_STEPS[-1])
     return results

@@ -98,7 +98,7 @@ def reproduce_sim(
     dict
         Plain-JSON results (see :func:`write_report`).
     """
-    from ax12lab.control import open_channel, run_tracking
+    from ax12lab.control import open_channel
     from ax12lab.identify import identify_pd, identify_step
     from ax12lab.sim.camera import record_position_step, record_voltage_step
 
@@ -145,14 +145,74 @@ def reproduce_sim(
 
     # Fig. 6: the remote loop over the simulated Zigbee link, controllers built
     # on the identified model, the simulator running the true one.
+    runs = track_all(
+        lambda: open_channel("zigbee", params=truth, seed=seed, q0=TRACK_OFFSET_RAD),
+        identified,
+        out,
+        results,
+        duration_s=duration_s,
+        seed=seed,
+        progress=lambda name: progress(f"tracking: {name}"),
+    )
+    if plots:
+        draw_figures(
+            step,
+            pd,
+            runs,
+            out,
+            results,
+            titles=(
+                "Fig. 3: 8 V step (simulated camera, 200 fps)",
+                "Fig. 4: 10 deg closed-loop step",
+                "Fig. 6: 5 Hz, 5 deg sine over Zigbee",
+            ),
+        )
+    progress(STEPS[7])
+    return results
+
+
+def track_all(
+    open_channel: Callable[[], Any],
+    params: ServoParams,
+    out: Path,
+    results: dict[str, Any],
+    *,
+    duration_s: float,
+    seed: int = 0,
+    progress: Progress = _noop,
+) -> list[Any]:
+    """Track the paper's sine with each of :data:`CONTROLLERS`; fill ``results``.
+
+    Parameters
+    ----------
+    open_channel : callable
+        Returns a fresh channel to the servo for each run.
+    params : ServoParams
+        The model the controllers are built on.
+    out : Path
+        Folder for ``track_<controller>.csv``.
+    results : dict
+        Gets ``results["tracking"][name]`` and the file names.
+    duration_s : float
+        Length of each run, s.
+    seed : int
+        Seed of a simulated radio.
+    progress : callable
+        Called with each controller's name once its run is done.
+
+    Returns
+    -------
+    list of TrackingResult
+    """
+    from ax12lab.control import run_tracking
+
     runs = []
-    tracking: dict[str, Any] = {}
-    for i, name in enumerate(CONTROLLERS):
-        channel = open_channel("zigbee", params=truth, seed=seed, q0=TRACK_OFFSET_RAD)
+    tracking: dict[str, Any] = results.setdefault("tracking", {})
+    for name in CONTROLLERS:
         run = run_tracking(
             name,
-            params=identified,
-            channel=channel,
+            params=params,
+            channel=open_channel(),
             freq_hz=TRACK_FREQ_HZ,
             amp_rad=TRACK_AMP_RAD,
             offset_rad=TRACK_OFFSET_RAD,
@@ -164,19 +224,21 @@ def reproduce_sim(
         runs.append(run)
         tracking[name] = run.to_dict()
         results["files"][f"track_{name}"] = f"track_{name}.csv"
-        progress(STEPS[4 + i])
-    results["tracking"] = tracking
+        progress(name)
+    return runs
 
-    if plots:
-        from ax12lab.plots.identify import plot_pd, plot_step
-        from ax12lab.plots.tracking import plot_tracking
 
-        plot_step(step, out / "fig3.png", title="Fig. 3: 8 V step (simulated camera, 200 fps)")
-        plot_pd(pd, out / "fig4.png", title="Fig. 4: 10 deg closed-loop step")
-        plot_tracking(runs, out / "fig6.png", title="Fig. 6: 5 Hz, 5 deg sine over Zigbee")
-        results["files"].update({"fig3": "fig3.png", "fig4": "fig4.png", "fig6": "fig6.png"})
-    progress(STEPS[7])
-    return results
+def draw_figures(
+    step: Any, pd: Any, runs: list[Any], out: Path, results: dict[str, Any], titles: tuple[str, ...]
+) -> None:
+    """Fig. 3, Fig. 4 and Fig. 6 as PNG files in ``out``, named in ``results["files"]``."""
+    from ax12lab.plots.identify import plot_pd, plot_step
+    from ax12lab.plots.tracking import plot_tracking
+
+    plot_step(step, out / "fig3.png", title=titles[0])
+    plot_pd(pd, out / "fig4.png", title=titles[1])
+    plot_tracking(runs, out / "fig6.png", title=titles[2])
+    results["files"].update({"fig3": "fig3.png", "fig4": "fig4.png", "fig6": "fig6.png"})
 
 
 def _poles(p: ServoParams) -> list[list[float]]:

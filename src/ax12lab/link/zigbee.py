@@ -7,6 +7,14 @@ ax12lab CM-510 relay at the other end (:mod:`ax12lab.sim.cm510`) a goal word
 ``(servo_id << 10) | present_counts`` comes back. :class:`ZigbeeClient`
 sends and receives those words, raw or in radians.
 
+Servo ID 63 is reserved for command words to the relay. The one command is
+torque off: ``(63 << 10) | servo_id`` makes the CM-510 write Torque Enable 0
+to that servo (value 0..253), or to every servo with value 0x3FF or 254 (a
+broadcast WRITE). For one servo (ID 0..62) the relay answers as it answers a
+goal word, with that servo's position word, which acknowledges the command;
+a broadcast, or a servo ID above 62, gets no reply word.
+:meth:`ZigbeeClient.send_torque_off` sends it.
+
 There are no acknowledgements: a word can be lost, and the receiver keeps
 only the newest word, so :meth:`ZigbeeClient.receive_word` returns the
 newest word that arrived by the deadline and counts the older ones it
@@ -19,6 +27,35 @@ from ax12lab.clock import Clock
 from ax12lab.link.base import Link
 from ax12lab.protocol.control_table import POSITION_MAX_COUNT, RAD_PER_COUNT
 from ax12lab.protocol.rc100 import FRAME_SIZE, FrameDecoder, encode_frame, pack_word, unpack_word
+
+#: Servo ID field of a command word to the relay (not a servo).
+COMMAND_ID = 63
+#: Value of a torque-off command word that means every servo (a broadcast).
+TORQUE_OFF_ALL = 0x3FF
+#: The Dynamixel broadcast ID, also accepted as "every servo" by the relay.
+BROADCAST_SERVO_ID = 254
+
+
+def torque_off_word(servo_id: int | None = None) -> int:
+    """The relay command word that switches off the torque of ``servo_id``.
+
+    Parameters
+    ----------
+    servo_id : int or None
+        0..253 for one servo; None or 254 (broadcast) for every servo.
+
+    Raises
+    ------
+    ValueError
+        ``servo_id`` is not a Dynamixel ID.
+    """
+    if servo_id is None or servo_id == BROADCAST_SERVO_ID:
+        return pack_word(COMMAND_ID, TORQUE_OFF_ALL)
+    if isinstance(servo_id, bool) or not isinstance(servo_id, int) or not 0 <= servo_id <= 253:
+        raise ValueError(
+            f"torque off needs a servo id 0..253, or None / 254 for every servo; got {servo_id!r}"
+        )
+    return pack_word(COMMAND_ID, servo_id)
 
 
 class ZigbeeClient:
@@ -95,13 +132,38 @@ class ZigbeeClient:
         Raises
         ------
         ValueError
-            ``servo_id`` does not fit the word (0..63), or ``goal_rad`` is not finite.
+            ``servo_id`` does not fit the word (0..62; 63 is the relay's
+            command ID), or ``goal_rad`` is not finite.
         """
+        if servo_id == COMMAND_ID:
+            raise ValueError(
+                f"servo id {COMMAND_ID} is reserved for relay commands (torque off); "
+                f"give the servo an id 0..{COMMAND_ID - 1}"
+            )
         if goal_rad != goal_rad or goal_rad in (float("inf"), float("-inf")):
             raise ValueError(f"goal must be a finite angle in rad, got {goal_rad!r}")
         counts = self.goal_counts(goal_rad)
         self.send_word(pack_word(servo_id, counts))
         return counts
+
+    def send_torque_off(self, servo_id: int | None = None) -> int:
+        """Ask the relay to switch the torque off; returns the command word sent.
+
+        Parameters
+        ----------
+        servo_id : int or None
+            The servo (0..253), or None / 254 for every servo on the bus.
+
+        Notes
+        -----
+        For one servo with ID 0..62 the relay answers with that servo's
+        position word once Torque Enable is 0 (receive it like any position);
+        for every servo, or an ID above 62, nothing comes back. The word can
+        be lost like any other: send it again if no answer comes.
+        """
+        word = torque_off_word(servo_id)
+        self.send_word(word)
+        return word
 
     def receive_position(self, deadline: float) -> tuple[int, float] | None:
         """The newest ``(servo_id, position_rad)`` received by ``deadline``, or None."""

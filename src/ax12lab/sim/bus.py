@@ -9,8 +9,11 @@ Time model (all times in seconds on the bus's clock):
 * A servo executes a packet ``processing_time`` after its last byte (PING
   18 us, READ 22 us, WRITE 24 + 6 N us; :class:`~ax12lab.sim.device.Timing`),
   or once it is no longer busy with an EEPROM write (6 ms per byte). The
-  plant is advanced to that moment first, so present values are current and
-  new commands act from then on.
+  plant is advanced to the last whole internal tick first, so present values
+  are those of the last completed tick. Register changes that act on the
+  motor (goal, torque, speed, compliance, ...) reach the plant at the next
+  tick boundary: the firmware reads them once per 1 ms tick, so a goal
+  written during a tick acts from the next one, never in the tick under way.
 * Its status packet starts after the Return Delay Time and arrives byte by
   byte at the servo's baud. Collisions between replies are not modelled.
 
@@ -250,6 +253,10 @@ class SimulatedBus:
         if self.clock is not None:
             self.clock.on_time.append(self.advance_plant)
         self._t0 = self.loop.now  # plant time 0
+        # Servos whose register changes wait for the end of the tick under way.
+        self._due: list[SimulatedAX12] = []
+        for s in self.servos:
+            s.on_plant_change = self._apply_next_tick
         self.baudrate = float(baudrate)
         self._tx_free = -math.inf
         self._sink: Sink | None = None
@@ -267,10 +274,42 @@ class SimulatedBus:
         """Current bus time, s."""
         return self.loop.now
 
+    @property
+    def plant_epoch(self) -> float:
+        """Bus time at which the plant's time is 0, s (plant time = bus time - this)."""
+        return self._t0
+
+    @property
+    def last_tick_time(self) -> float:
+        """Bus time of the plant's last completed internal tick, s.
+
+        The plant's state (``plant.q``, ...) and the present-value registers
+        are those of this instant.
+        """
+        return self._t0 + self.plant.time
+
     def advance_plant(self, t: float | None = None) -> None:
         """Advance the plant to bus time ``t`` (default now) and refresh the servos."""
         t = self.loop.now if t is None else t
-        self.plant.advance_to(t - self._t0)
+        plant = self.plant
+        if self._due and math.floor((t - self._t0) / plant.dt + 1e-9) > plant.ticks:
+            # Finish the tick under way on the old commands, then hand over.
+            plant.step(1)
+            due, self._due = self._due, []
+            for s in due:
+                s.apply_to_plant()
+        plant.advance_to(t - self._t0)
+
+    def _apply_next_tick(self, s: SimulatedAX12) -> None:
+        # Registers of `s` that act on the motor changed now: they act from the
+        # next tick boundary (at once if a tick starts right now).
+        t = self.loop.now
+        self.advance_plant(t)
+        plant = self.plant
+        if (t - self._t0) / plant.dt - plant.ticks <= 1e-9:
+            s.apply_to_plant()
+        elif s not in self._due:
+            self._due.append(s)
 
     def run_until(self, t: float) -> None:
         """Run the bus up to time ``t`` (through the clock when it has one)."""

@@ -17,12 +17,21 @@ reply send ``(id << 10) | present_position`` back over the radio. A servo that
 does not answer within ``timeout_s`` gets no reply word. Like the real
 ZIG-110 receive buffer, the relay keeps only the newest goal word that came
 in while it was busy.
+
+ID 63 is reserved for command words (:mod:`ax12lab.link.zigbee`). The torque
+off command ``(63 << 10) | servo_id`` makes the relay send ``WRITE servo_id
+torque_enable 0`` (value 0..253), or a broadcast ``WRITE 254 torque_enable 0``
+for value 0x3FF or 254. For one servo with ID 0..62 it then reads the present
+position and answers with that servo's position word, exactly as after a goal
+(the PC's acknowledgement); a broadcast, or a servo ID above 62 (which no word
+can carry), gets no reply. Values 255..1022 are ignored.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ax12lab.link.zigbee import BROADCAST_SERVO_ID, COMMAND_ID, TORQUE_OFF_ALL
 from ax12lab.protocol.packets import StatusPacket, encode_read, encode_write
 from ax12lab.protocol.parser import PacketParser
 from ax12lab.protocol.rc100 import FrameDecoder, encode_frame, pack_word, unpack_word
@@ -66,6 +75,8 @@ class CM510:
     ----------
     relayed, timeouts : int
         Goal words relayed, servo transactions that timed out.
+    torque_offs : int
+        Torque-off command words carried out.
     """
 
     def __init__(
@@ -86,6 +97,7 @@ class CM510:
         self._state: tuple[str, int, int] = ("idle", 0, 0)
         self.relayed = 0
         self.timeouts = 0
+        self.torque_offs = 0
         bus.set_host_sink(self._on_bus_bytes)
         radio.set_host_sink(self._on_radio_bytes)
 
@@ -110,17 +122,42 @@ class CM510:
         if word is None:
             self._busy = False
             return
-        servo_id, goal = unpack_word(word)
+        servo_id, value = unpack_word(word)
+        if servo_id == COMMAND_ID:
+            self._command(value)
+            return
         self.relayed += 1
+        self._write(servo_id, 30, value.to_bytes(2, "little"))
+
+    def _command(self, value: int) -> None:
+        # A command word: torque off for one servo (0..253) or all of them.
+        if value in (TORQUE_OFF_ALL, BROADCAST_SERVO_ID):
+            self.torque_offs += 1
+            self.bus.host_write(encode_write(BROADCAST_SERVO_ID, 24, b"\x00"))
+            self.loop.at(self.bus._tx_free + self.timing.step_s, self._next)
+        elif value < BROADCAST_SERVO_ID:
+            self.torque_offs += 1
+            self._write(value, 24, b"\x00")
+        else:
+            self._next()
+
+    def _write(self, servo_id: int, address: int, data: bytes) -> None:
+        # WRITE to one servo, then (after its status) READ its present position.
         srl_replies = self._expects_write_status(servo_id)
-        self._state = ("write", servo_id, goal)
-        self.bus.host_write(encode_write(servo_id, 30, goal.to_bytes(2, "little")))
+        self._state = ("write", servo_id, address)
+        self.bus.host_write(encode_write(servo_id, address, data))
         if srl_replies:
             self._wait(servo_id)
         else:
             # Status Return Level < 2: no reply to WRITE; go on after the wire time.
             done = self.bus._tx_free + self.timing.step_s
-            self.loop.at(done, self._read, servo_id)
+            self.loop.at(done, self._after_write, servo_id)
+
+    def _after_write(self, servo_id: int) -> None:
+        if servo_id < COMMAND_ID:
+            self._read(servo_id)
+        else:  # no word can carry this servo's position
+            self._next()
 
     def _expects_write_status(self, servo_id: int) -> bool:
         # The firmware is configured for the servos' Status Return Level (2
@@ -155,7 +192,7 @@ class CM510:
             self._await = None
             stage, servo_id, _ = self._state
             if stage == "write":
-                self.loop.at(self.loop.now + self.timing.step_s, self._read, servo_id)
+                self.loop.at(self.loop.now + self.timing.step_s, self._after_write, servo_id)
             elif stage == "read":
                 if len(ev.params) == 2:
                     pos = min(1023, int.from_bytes(ev.params, "little"))

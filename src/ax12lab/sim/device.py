@@ -5,8 +5,9 @@ defaults and access rights from :mod:`ax12lab.protocol.control_table`),
 executes Protocol 1.0 instructions and produces status packets, byte for
 byte. It drives one column ``index`` of a shared
 :class:`~ax12lab.sim.plant.ServoPlant`: registers that act on the motor are
-mapped onto the plant's command arrays, and the present-value registers are
-read from the plant's state. It knows nothing of time sources or wires: the
+mapped onto the plant's command arrays (inside a bus from the next internal
+tick, as the firmware reads them once per tick), and the present-value
+registers are read from the plant's state. It knows nothing of time sources or wires: the
 :class:`~ax12lab.sim.bus.SimulatedBus` decides *when* it runs (after the
 processing time :meth:`SimulatedAX12.processing_time`, and waiting out any
 EEPROM write) and when the reply leaves (after the Return Delay Time).
@@ -40,6 +41,7 @@ Register -> plant mapping (what the README documents):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -177,6 +179,12 @@ class SimulatedAX12:
         cannot produce without an external load).
     alarm_led : bool
         True once an error in the Alarm LED mask occurred (the LED blinks).
+    on_plant_change : callable or None
+        Called with the servo whenever registers that act on the motor
+        changed, instead of writing them onto the plant at once (which
+        :meth:`apply_to_plant` does). The :class:`~ax12lab.sim.bus.SimulatedBus`
+        sets it to hand the change to the plant at the next internal tick;
+        None (a servo on its own) applies at once.
     """
 
     def __init__(
@@ -204,6 +212,7 @@ class SimulatedAX12:
         self._faults = ErrorFlags(0)
         self.alarm_led = False
         self.busy_until = -math.inf
+        self.on_plant_change: Callable[[SimulatedAX12], None] | None = None
         self.table = default_table()
         self._set("id", servo_id)
         self._set("baud_rate", baud_raw)
@@ -302,7 +311,7 @@ class SimulatedAX12:
         self._pending: tuple[int, bytes] | None = None
         self._refresh_present()
         self._set("goal_position", self.get("present_position"))
-        self._apply_to_plant()
+        self._plant_changed()
 
     def power_cycle(self) -> None:
         """Power off and on: RAM back to defaults, EEPROM kept, Lock released."""
@@ -310,7 +319,20 @@ class SimulatedAX12:
         self._power_on_ram()
 
     # ------------------------------------------------------- plant coupling
-    def _apply_to_plant(self) -> None:
+    def _plant_changed(self) -> None:
+        hook = self.on_plant_change
+        if hook is None:
+            self.apply_to_plant()
+        else:
+            hook(self)
+
+    def apply_to_plant(self) -> None:
+        """Write the registers that act on the motor onto the plant's commands, now.
+
+        Goal, torque, wheel mode, speed, torque limit, compliance and punch
+        (see the module docstring). Inside a bus this runs at the tick
+        boundary after a change (``on_plant_change``).
+        """
         p = self.plant
         i = self.index
         prm = self.params
@@ -332,13 +354,11 @@ class SimulatedAX12:
         p.kd[i] = prm.kd
         p.torque_limit[i] = self.get("torque_limit") / TORQUE_FULL_SCALE
         p.moving_speed[i] = 0.0 if self.wheel_mode else (speed_raw & 0x3FF) * RAD_S_PER_SPEED_UNIT
-        # The plant's deadband is -margin_cw <= goal - q <= margin_ccw: its
-        # margin_cw bounds q *above* the goal (the CCW side, where counts are
-        # higher), so the CCW register goes there. A hair over the count keeps
-        # an error of exactly N counts inside an N-count margin despite rounding.
+        # A hair over the count keeps an error of exactly N counts inside an
+        # N-count margin despite rounding.
         m_cw, m_ccw = self.table[26], self.table[27]
-        p.margin_cw[i] = m_ccw * res + 1e-9 if m_ccw else 0.0
-        p.margin_ccw[i] = m_cw * res + 1e-9 if m_cw else 0.0
+        p.margin_cw[i] = m_cw * res + 1e-9 if m_cw else 0.0
+        p.margin_ccw[i] = m_ccw * res + 1e-9 if m_ccw else 0.0
         p.punch[i] = self.get("punch") / TORQUE_FULL_SCALE * prm.supply_v
 
     def _refresh_present(self) -> None:
@@ -405,7 +425,7 @@ class SimulatedAX12:
             self.alarm_led = True
         if err & self.table[18] and self.get("torque_limit") != 0:
             self._set("torque_limit", 0)
-            self._apply_to_plant()
+            self._plant_changed()
 
     # ---------------------------------------------------------- instructions
     def processing_time(self, packet: InstructionPacket | ParseError) -> float:
@@ -567,5 +587,5 @@ class SimulatedAX12:
             # rather than jump to a stale goal.
             self._refresh_present()
             self._set("goal_position", self.get("present_position"))
-        self._apply_to_plant()
+        self._plant_changed()
         return ErrorFlags(0), eeprom_bytes * self.timing.eeprom_per_byte_s

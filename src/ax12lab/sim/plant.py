@@ -154,8 +154,10 @@ def _advance(
                 eprev[i] = e
                 # 1e-9 rad of slack: e and the margins are whole counts times
                 # the resolution, and an error equal to the margin is inside.
-                lo = -margin_cw[i] - 1e-9
-                hi = margin_ccw[i] + 1e-9
+                # The CW margin is the CW side of the goal (positions below it,
+                # e > 0), the CCW margin the side above it (e < 0).
+                lo = -margin_ccw[i] - 1e-9
+                hi = margin_cw[i] + 1e-9
                 if (margin_cw[i] > 0.0 or margin_ccw[i] > 0.0) and lo <= e <= hi:
                     v = 0.0
                 else:
@@ -249,7 +251,8 @@ class ServoPlant:
     ``MODE_VOLTAGE``), ``goal`` (rad), ``voltage`` (V, open loop), ``kp``
     (V/rad), ``kd`` (V s/rad), ``torque_limit`` (fraction 0..1 of the
     supply), ``moving_speed`` (rad/s, 0 = no limit), ``margin_cw`` and
-    ``margin_ccw`` (deadband below and above the goal, rad), ``punch``
+    ``margin_ccw`` (deadband on the CW side of the goal, i.e. positions below
+    it, and on the CCW side above it, rad), ``punch``
     (minimum drive outside the deadband, V).
     State arrays: ``q`` (rad), ``w`` (rad/s), ``setpoint`` (rad), ``v``
     (last applied voltage, V). ``time`` is the simulated time, s.

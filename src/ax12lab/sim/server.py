@@ -121,7 +121,10 @@ class PtyServer:
         self.link_path = Path(link_path) if link_path is not None else None
         if self.link_path is not None:
             _make_symlink(self.link_path, self.device)
-        self._stop = threading.Event()
+        # A plain flag, not a threading.Event: stop() runs in signal handlers,
+        # and Event.set() takes a lock that a handler interrupting it would
+        # wait for forever (the main thread stuck in a futex, deaf to SIGTERM).
+        self._stopping = False
         self.bytes_received = 0
         self.bytes_sent = 0
         self.bytes_dropped = 0
@@ -192,12 +195,21 @@ class PtyServer:
     def serve_forever(self, duration: float | None = None) -> None:
         """Serve until :meth:`stop` is called (or ``duration`` s have passed)."""
         end = float("inf") if duration is None else time.monotonic() + duration
-        while not self._stop.is_set() and time.monotonic() < end:
-            self.step(self.tick_s)
+        while not self._stopping and time.monotonic() < end:
+            self.step(min(self.tick_s, max(0.0, end - time.monotonic())))
 
     def stop(self) -> None:
-        """Ask :meth:`serve_forever` to return (safe from a signal handler or thread)."""
-        self._stop.set()
+        """Ask :meth:`serve_forever` to return within one ``tick_s``.
+
+        Safe from a signal handler (also one that interrupts another call of
+        ``stop``) and from any thread: it only sets a flag, takes no lock.
+        """
+        self._stopping = True
+
+    @property
+    def stopping(self) -> bool:
+        """True once :meth:`stop` was called."""
+        return self._stopping
 
     def close(self) -> None:
         """Close the pty and remove the symlink."""

@@ -1,0 +1,93 @@
+"""``ax12lab reproduce --port``: the hardware path, against ``ax12lab sim serve`` on a pty.
+
+The server runs the simulated servo in real time on a pseudo-terminal, so
+this is the code path a USB2Dynamixel / U2D2 user runs, byte for byte.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture()
+def served():
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--ids", "1", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 30)
+    assert ready, "sim serve printed nothing within 30 s"
+    info = json.loads(proc.stdout.readline())
+    yield info["device"]
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=10)
+
+
+def test_reproduce_on_a_served_pty(served, tmp_path) -> None:
+    out = tmp_path / "hw"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ax12lab",
+            "reproduce",
+            "--port",
+            served,
+            "--out",
+            str(out),
+            "--duration",
+            "2",
+            "--no-plots",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert r["servo"]["model"] == 12
+    assert r["source"].startswith("hardware on")
+    # Polled over a real-time pty, the identification is coarser than from a
+    # 200 fps camera, but still close to the simulated servo (the paper's).
+    assert r["step"]["B"] == pytest.approx(1.7505, rel=0.05)
+    assert r["step"]["A"] == pytest.approx(0.0700, rel=0.15)
+    assert r["pd"]["kp"] == pytest.approx(80.0, rel=0.15)
+    tr = r["tracking"]
+    assert abs(tr["feedforward"]["phase_lag_deg"]) < abs(tr["internal"]["phase_lag_deg"])
+    assert "hardware on" in (out / "report.md").read_text()
+    for name in ("step.csv", "position_step.csv", "track_preview.csv", "identified_params.json"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_reproduce_on_a_missing_port_is_one_line(tmp_path) -> None:
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ax12lab",
+            "reproduce",
+            "--port",
+            "/dev/ttyNOPE0",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "ttyNOPE0" in proc.stderr and "Traceback" not in proc.stderr
