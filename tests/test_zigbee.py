@@ -207,7 +207,7 @@ def test_command_id_63_is_not_a_servo() -> None:
     with pytest.raises(ValueError, match="reserved"):
         z.send_goal(63, 1.0)
     for bad in (255, -1, 1.5, True):
-        with pytest.raises(ValueError, match="0..253"):
+        with pytest.raises(ValueError, match=r"0\.\.253"):
             torque_off_word(bad)  # type: ignore[arg-type]
     # A command word with a value that names no servo is ignored; the relay goes on.
     z.send_word((63 << 10) | 600)

@@ -98,8 +98,8 @@ def track(
     the first second): amplitude ratio, phase lag (deg, positive when the
     servo lags), RMS error, and the achieved period (mean, std, p99). Ctrl-C
     stops the run, turns the torque off and leaves the recording complete
-    (over --link zigbee the CM-510 relay carries only goal words, so the
-    servo is held at its last measured position instead).
+    (over --link zigbee with the CM-510 relay's torque-off command word, ID
+    63; the torque also goes off at the end of a run).
 
     \b
     Examples:
