@@ -23,13 +23,7 @@ Rows:
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import select
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -120,30 +114,6 @@ def _cycle_rows(n: int, tmp: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 30)
-    if not ready:
-        proc.kill()
-        raise RuntimeError("ax12lab sim serve printed nothing within 30 s")
-    return proc, json.loads(proc.stdout.readline())["device"]
-
-
-def _stop(proc: subprocess.Popen[str]) -> None:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-
-
 def _sleep_row(period: float, duration: float) -> dict[str, Any]:
     clock = WallClock()
     n = round(duration / period)
@@ -166,11 +136,12 @@ def _pty_row(
     period: float, duration: float, return_delay: int | None, srl: int = 2
 ) -> dict[str, Any]:
     from ax12lab.bus import Bus
+    from ax12lab.sim.server import spawn_server
 
     args = [] if return_delay is None else ["--return-delay", str(return_delay)]
-    proc, device = _serve(*args)
+    server = spawn_server(*args)
     try:
-        bus = Bus.open(device, 1_000_000, latency_s=0.002, retries=2)
+        bus = Bus.open(server.device, 1_000_000, latency_s=0.002, retries=2)
         if srl != 2:
             # Status Return Level 1: WRITE is not answered, one transaction per cycle less.
             bus.write(1, "status_return_level", srl)
@@ -184,7 +155,7 @@ def _pty_row(
         )
         ch.close()
     finally:
-        _stop(proc)
+        server.stop()
     st = res.period_stats()
     lateness = res.t_send - res.t
     return {

@@ -16,15 +16,12 @@
 
 from __future__ import annotations
 
-import json
 import os
-import select
-import signal
 import statistics
-import subprocess
-import sys
 import time
 from typing import Any
+
+from ax12lab.sim.server import ServedProcess, spawn_server
 
 IDS = list(range(1, 19))
 
@@ -36,22 +33,9 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
 
 
-def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stdout is not None
-    if not select.select([proc.stdout], [], [], 60)[0]:
-        proc.kill()
-        raise RuntimeError("ax12lab sim serve did not start")
-    return proc, json.loads(proc.stdout.readline())["device"]
-
-
-def _stop(proc: subprocess.Popen[str]) -> None:
-    proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=10)
+def _start(*args: str) -> tuple[ServedProcess, str]:
+    server = spawn_server(*args, ready_timeout=60)
+    return server, server.device
 
 
 def _client_loop(bus: Any, clock: Any, duration: float) -> tuple[int, float]:
@@ -76,13 +60,13 @@ def _serve_cpu(duration: float, return_delay: int | None) -> dict[str, Any]:
         # descheduled past a timeout; the row reports how often.
         bus = Bus(open_link(device, 1_000_000), retries=3)
         bus.ping(1)
-        cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
+        cpu0, w0 = _cpu_s(proc.proc.pid), time.monotonic()
         cycles, elapsed = _client_loop(bus, bus.link.clock, duration)
-        cpu = _cpu_s(proc.pid) - cpu0
+        cpu = _cpu_s(proc.proc.pid) - cpu0
         wall = time.monotonic() - w0
         bus.close()
     finally:
-        _stop(proc)
+        proc.stop()
     rd = 250 if return_delay is None else return_delay
     return {
         "name": f"serve-cpu-18-servos-return-delay-{rd * 2}us",
@@ -99,12 +83,12 @@ def _serve_idle(duration: float) -> dict[str, Any]:
     proc, _ = _start("--ids", "1-18")
     try:
         time.sleep(1.0)  # let start-up work finish
-        cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
+        cpu0, w0 = _cpu_s(proc.proc.pid), time.monotonic()
         time.sleep(duration)
-        cpu = _cpu_s(proc.pid) - cpu0
+        cpu = _cpu_s(proc.proc.pid) - cpu0
         wall = time.monotonic() - w0
     finally:
-        _stop(proc)
+        proc.stop()
     return {"name": "serve-cpu-idle-18-servos", "server_cpu_percent": 100 * cpu / wall}
 
 
@@ -130,7 +114,7 @@ def _ping_rtt(n: int) -> dict[str, Any]:
                 times.append(time.perf_counter() - t0)
                 time.sleep(0.002)
     finally:
-        _stop(proc)
+        proc.stop()
     times.sort()
     return {
         "name": "serve-ping-round-trip-1Mbps",

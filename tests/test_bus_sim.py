@@ -6,7 +6,6 @@ import time
 
 import pytest
 
-pytest.importorskip("ax12lab.link.inprocess")
 
 from ax12lab import AX12, Bus
 from ax12lab.errors import BusTimeout

@@ -7,33 +7,20 @@ this is the code path a USB2Dynamixel / U2D2 user runs, byte for byte.
 from __future__ import annotations
 
 import json
-import os
-import select
-import signal
 import subprocess
 import sys
 
 import pytest
+
+from ax12lab.sim.server import spawn_server
 
 pytestmark = pytest.mark.timeout(180)
 
 
 @pytest.fixture()
 def served():
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--ids", "1", "--json"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 30)
-    assert ready, "sim serve printed nothing within 30 s"
-    info = json.loads(proc.stdout.readline())
-    yield info["device"]
-    proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=10)
+    with spawn_server("--ids", "1") as server:
+        yield server.device
 
 
 def test_reproduce_on_a_served_pty(served, tmp_path) -> None:

@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import os
-import select
-import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 
+import dynamixel_sdk as dxl  # the dev extra installs it: never skip this test
 import pytest
 
-dxl = pytest.importorskip("dynamixel_sdk")
+from ax12lab.sim.server import spawn_server
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -25,25 +21,15 @@ ADDR_MOVING = 46
 
 @pytest.fixture(scope="module")
 def sdk() -> Iterator[tuple[object, object]]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", "--ids", "1-3"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stdout is not None
-    if not select.select([proc.stdout], [], [], 30)[0]:
-        proc.kill()
-        pytest.fail("sim serve printed nothing")
-    device = json.loads(proc.stdout.readline())["device"]
+    server = spawn_server("--ids", "1-3")
+    device = server.device
     port = dxl.PortHandler(device)
     assert port.openPort()
     assert port.setBaudRate(1_000_000)
     packet = dxl.PacketHandler(1.0)
     yield port, packet
     port.closePort()
-    proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=10)
-    assert proc.returncode == 0
+    assert server.stop()[0] == 0
 
 
 def retry(port, fn, *args):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import signal
 import statistics
 import subprocess
@@ -21,45 +20,24 @@ from ax12lab.link import open_link
 from ax12lab.link.zigbee import ZigbeeClient
 from ax12lab.protocol import PacketParser, StatusPacket, encode_ping, encode_read, encode_write
 from ax12lab.protocol.control_table import RAD_PER_COUNT
+from ax12lab.sim.server import ServedProcess, spawn_server
 
 pytestmark = pytest.mark.timeout(60)
 
 
-class Served:
-    def __init__(self, proc: subprocess.Popen[str], info: dict) -> None:
-        self.proc = proc
-        self.info = info
-        self.device: str = info["device"]
+def start_server(*args: str) -> ServedProcess:
+    try:
+        return spawn_server(*args)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
 
 
-def start_server(*args: str) -> Served:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 30)
-    if not ready:
-        proc.kill()
-        pytest.fail("sim serve printed nothing within 30 s")
-    line = proc.stdout.readline()
-    if not line:
-        proc.wait(5)
-        pytest.fail(f"sim serve exited: {proc.stderr.read() if proc.stderr else ''}")
-    return Served(proc, json.loads(line))
-
-
-def stop_server(s: Served, sig: int = signal.SIGTERM) -> tuple[int, str]:
-    s.proc.send_signal(sig)
-    out, _ = s.proc.communicate(timeout=10)
-    return s.proc.returncode, out
+def stop_server(s: ServedProcess, sig: int = signal.SIGTERM) -> tuple[int, str]:
+    return s.stop(sig)
 
 
 @pytest.fixture(scope="module")
-def served() -> Iterator[Served]:
+def served() -> Iterator[ServedProcess]:
     s = start_server("--ids", "1-3")
     yield s
     if s.proc.poll() is None:
@@ -118,7 +96,7 @@ def test_bad_ids_is_a_one_line_error() -> None:
     assert r.stderr.startswith("error: --ids") and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_garbage_never_kills_it(served: Served) -> None:
+def test_garbage_never_kills_it(served: ServedProcess) -> None:
     with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
         rng = __import__("random").Random(4)
         for _ in range(20):
@@ -157,11 +135,11 @@ def test_reply_timing_over_pty(baud: int) -> None:
         stop_server(s)
 
 
-def served_at(baud: int) -> Served:
+def served_at(baud: int) -> ServedProcess:
     return start_server("--ids", "1", "--baud", str(baud))
 
 
-def test_plants_advance_with_wall_time(served: Served) -> None:
+def test_plants_advance_with_wall_time(served: ServedProcess) -> None:
     with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
         assert ser_txrx(port, encode_write(3, 30, (800).to_bytes(2, "little"))) is not None
         time.sleep(0.6)  # nobody talks meanwhile
@@ -169,7 +147,7 @@ def test_plants_advance_with_wall_time(served: Served) -> None:
         assert st is not None and abs(int.from_bytes(st.params, "little") - 800) <= 1
 
 
-def test_project_bus_over_the_pty(served: Served) -> None:
+def test_project_bus_over_the_pty(served: ServedProcess) -> None:
     with Bus(open_link(served.device, 1_000_000)) as bus:
         assert bus.ping(1) == 12
         bus.write(2, "goal_position", 300)
@@ -216,7 +194,7 @@ def test_follow_baud_makes_a_baud_change_work_over_the_pty() -> None:
         assert stop_server(s)[0] == 0
 
 
-def test_clients_come_and_go(served: Served) -> None:
+def test_clients_come_and_go(served: ServedProcess) -> None:
     for k in range(4):
         with serial.Serial(served.device, 1_000_000, timeout=0.05) as port:
             st = ser_txrx(port, encode_ping(1 + k % 3))

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import select
 import signal
 import subprocess
 import sys
@@ -18,6 +16,7 @@ from click.testing import CliRunner
 from ax12lab.cli import cli
 from ax12lab.control.loop import COLUMNS
 from ax12lab.recording import read_recording, sidecar_path
+from ax12lab.sim.server import spawn_server
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -94,22 +93,6 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
     assert "error" in proc.stderr.lower() and len(proc.stderr.strip().splitlines()) <= 4
 
 
-def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 30)
-    if not ready:
-        proc.kill()
-        pytest.fail("sim serve printed nothing within 30 s")
-    return proc, json.loads(proc.stdout.readline())["device"]
-
-
 def _rows(path: Path) -> int:
     try:
         return max(0, len(path.read_text().splitlines()) - 1)
@@ -118,7 +101,8 @@ def _rows(path: Path) -> int:
 
 
 def test_ctrl_c_mid_run_on_a_pty_leaves_a_complete_recording(tmp_path):
-    server, device = _serve()
+    server = spawn_server()
+    device = server.device
     out = tmp_path / "cut.csv"
     try:
         track = subprocess.Popen(
@@ -138,8 +122,7 @@ def test_ctrl_c_mid_run_on_a_pty_leaves_a_complete_recording(tmp_path):
         track.send_signal(signal.SIGINT)
         _, err = track.communicate(timeout=20)
     finally:
-        server.send_signal(signal.SIGTERM)
-        server.communicate(timeout=10)
+        server.stop()
     assert track.returncode == 130, err
     assert "interrupted" in err and "torque off" in err
     rec = read_recording(out, required=COLUMNS)

@@ -23,8 +23,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import select
+import signal
+import subprocess
+import sys
 import termios
 import threading
 import time
@@ -254,3 +258,76 @@ def _make_symlink(path: Path, target: str) -> None:
     if not path.parent.is_dir():
         raise ValueError(f"--link {path}: folder {path.parent} does not exist")
     os.symlink(target, path)
+
+
+class ServedProcess:
+    """``ax12lab sim serve`` running in a child process (see :func:`spawn_server`).
+
+    Attributes
+    ----------
+    proc : subprocess.Popen
+        The child; its stdout carries the server's JSON lines.
+    info : dict
+        The server's first line (``device``, ``ids``, ``baud`` ...).
+    device : str
+        The pty's path, for any Protocol 1.0 client.
+    """
+
+    def __init__(self, proc: subprocess.Popen[str], info: dict[str, Any]) -> None:
+        self.proc = proc
+        self.info = info
+        self.device: str = info["device"]
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> tuple[int, str]:
+        """Send ``sig`` and wait; return (exit code, rest of stdout). Kills on a hang."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return self.proc.returncode, out or ""
+
+    def __enter__(self) -> ServedProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def spawn_server(*args: str, ready_timeout: float = 30.0) -> ServedProcess:
+    """Start ``ax12lab sim serve --json ARGS`` in a child process; wait for its pty.
+
+    Parameters
+    ----------
+    *args : str
+        Extra ``sim serve`` options (``"--ids", "1-18"``, ``"--zigbee"`` ...).
+    ready_timeout : float
+        How long to wait for the first line, s.
+
+    Returns
+    -------
+    ServedProcess
+        Use as a context manager: the server gets SIGTERM on exit.
+
+    Raises
+    ------
+    RuntimeError
+        The server exited or printed nothing in time (its stderr is quoted).
+    """
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--json", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], ready_timeout)
+    line = proc.stdout.readline() if ready else ""
+    if not line:
+        proc.kill()
+        _, err = proc.communicate()
+        raise RuntimeError(f"ax12lab sim serve did not start: {err.strip() or 'no output'}")
+    return ServedProcess(proc, json.loads(line))
