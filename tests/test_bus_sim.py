@@ -6,7 +6,6 @@ import time
 
 import pytest
 
-
 from ax12lab import AX12, Bus
 from ax12lab.errors import BusTimeout
 from ax12lab.protocol.packets import Instruction
