@@ -8,6 +8,7 @@ simulator. Values are raw register values unless ``--si`` is given.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from collections.abc import Iterator
 from typing import Any
@@ -22,11 +23,11 @@ _PORT_HELP = (
 )
 
 
-def _port_options(f: Any) -> Any:
+def _port_options(f: Any, retries: int = 2) -> Any:
     f = click.option(
         "--retries",
         type=click.IntRange(0, 10),
-        default=0,
+        default=retries,
         show_default=True,
         help="Extra attempts after a timeout or a corrupt reply.",
     )(f)
@@ -105,7 +106,7 @@ def _register(name: str) -> Any:
 
 
 @click.command()
-@_port_options
+@functools.partial(_port_options, retries=0)
 @click.option(
     "--ids",
     default="0-253",
