@@ -271,6 +271,12 @@ def _row(quantity: str, paper: float | str, ours: float, unit: str, fmt: str = "
     return f"| {quantity} | {paper:{fmt}} | {ours:{fmt}} | {diff:+{fmt}}{rel} | {unit} |"
 
 
+def _link_name(run: dict[str, Any]) -> str:
+    return {"zigbee": "Zigbee", "dynamixel": "the Dynamixel bus"}.get(
+        run.get("link", ""), run.get("link", "the link")
+    )
+
+
 def paper_comparison(results: dict[str, Any]) -> list[str]:
     """Markdown rows: every number the paper gives, the reproduced value, the difference."""
     step = results["step"]
@@ -308,7 +314,7 @@ def paper_comparison(results: dict[str, Any]) -> list[str]:
         _row("pole, real part (identified model)", -14.6464, poles[0][0], "rad/s"),
         _row("pole, imaginary part (identified model)", 30.4687, poles[0][1], "rad/s"),
         _row(
-            "average sampling period over Zigbee (feedforward run)",
+            f"average sampling period over {_link_name(tr['feedforward'])} (feedforward run)",
             0.010,
             tr["feedforward"]["period_mean_s"],
             "s",
@@ -367,7 +373,8 @@ def write_report(results: dict[str, Any], out_dir: str | Path) -> Path:
         + ".",
         *([""] + [f"- {n}" for n in pd.get("notes", [])] if pd.get("notes") else []),
         "",
-        "## Tracking a 5 Hz, 5 deg sine about 150 deg over Zigbee (Fig. 6)",
+        "## Tracking a 5 Hz, 5 deg sine about 150 deg over "
+        f"{_link_name(next(iter(tr.values())))} (Fig. 6)",
         "",
         "The paper shows this only as a figure. Metrics over the steady state (after 1 s),",
         "measured positions against the reference at the sampling instant:",
@@ -388,8 +395,8 @@ def write_report(results: dict[str, Any], out_dir: str | Path) -> Path:
         "The ideal continuous model predicts for the internal controller alone an amplitude",
         f"ratio of {ideal['amplitude_ratio']:.3f} and a lag of "
         f"{ideal['phase_lag_deg']:.1f} deg at 5 Hz,",
-        "and exactly 1 and 0 deg with the paper's feedforward controller; the sampled goal, the",
-        "radio delay and the quantisation are what separate the runs above from that ideal.",
+        "and exactly 1 and 0 deg with the paper's feedforward controller; the held goal, the",
+        "link delay and the quantisation, which that model leaves out, make up the difference.",
         "",
         "## Figures",
         "",
