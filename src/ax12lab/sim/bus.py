@@ -342,6 +342,11 @@ class SimulatedBus:
         """Where status bytes for the host go (None drops them)."""
         self._sink = sink
 
+    @property
+    def host_line_free_at(self) -> float:
+        """When the host's last byte will have left the wire, s (loop time)."""
+        return self._tx_free
+
     def host_write(self, data: bytes) -> None:
         """The host starts sending ``data`` at the bus's current time."""
         if not data:

@@ -134,7 +134,7 @@ class CM510:
         if value in (TORQUE_OFF_ALL, BROADCAST_SERVO_ID):
             self.torque_offs += 1
             self.bus.host_write(encode_write(BROADCAST_SERVO_ID, 24, b"\x00"))
-            self.loop.at(self.bus._tx_free + self.timing.step_s, self._next)
+            self.loop.at(self.bus.host_line_free_at + self.timing.step_s, self._next)
         elif value < BROADCAST_SERVO_ID:
             self.torque_offs += 1
             self._write(value, 24, b"\x00")
@@ -150,7 +150,7 @@ class CM510:
             self._wait(servo_id)
         else:
             # Status Return Level < 2: no reply to WRITE; go on after the wire time.
-            done = self.bus._tx_free + self.timing.step_s
+            done = self.bus.host_line_free_at + self.timing.step_s
             self.loop.at(done, self._after_write, servo_id)
 
     def _after_write(self, servo_id: int) -> None:
@@ -171,7 +171,9 @@ class CM510:
         self._serial += 1
         self._await = (self._serial, servo_id)
         self._dxl.clear()
-        self.loop.at(self.bus._tx_free + self.timing.timeout_s, self._timeout, self._serial)
+        self.loop.at(
+            self.bus.host_line_free_at + self.timing.timeout_s, self._timeout, self._serial
+        )
 
     def _timeout(self, serial: int) -> None:
         if self._await is not None and self._await[0] == serial:
