@@ -272,3 +272,16 @@ def test_stop_can_be_interrupted_by_a_signal_handler_that_calls_stop() -> None:
         [sys.executable, "-c", _STOP_IN_HANDLER], capture_output=True, text=True, timeout=30
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+
+
+def test_sigterm_right_after_launch_still_exits_0() -> None:
+    # Before the pty exists (the CLI is still importing), a SIGTERM must end
+    # the server cleanly too, not kill it with 128 + 15.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ax12lab", "sim", "serve", "--ids", "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    time.sleep(0.15)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0

@@ -13,8 +13,19 @@ SI units everywhere in the API (rad, rad/s, V, s); raw register units only at
 the protocol edge.
 """
 
-from ax12lab.model import ServoParams
-from ax12lab.servo import AX12, Bus
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = ["AX12", "Bus", "ServoParams"]
 __version__ = "0.1.0"
+
+# Exported lazily: `import ax12lab` (and so every CLI start) stays cheap.
+_EXPORTS = {"ServoParams": "ax12lab.model", "AX12": "ax12lab.servo", "Bus": "ax12lab.bus"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'ax12lab' has no attribute {name!r}")

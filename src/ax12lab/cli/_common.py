@@ -9,8 +9,6 @@ from typing import Any
 
 import click
 
-from ax12lab.recording import dumps
-
 #: Exit code for bad input (the same as click's usage errors).
 EXIT_BAD_INPUT = 2
 
@@ -26,6 +24,8 @@ class CliError(click.ClickException):
 
 def emit_json(obj: Any) -> None:
     """Print ``obj`` as JSON on stdout (numpy values converted; NaN -> null)."""
+    from ax12lab.recording import dumps
+
     click.echo(dumps(_nan_to_none(obj), indent=2))
 
 
