@@ -435,17 +435,6 @@ class Bus:
         with self._lock:
             if self._closed:
                 raise LinkError("the bus is closed")
-            if attempts == 1:
-                return self._once(
-                    id,
-                    instruction,
-                    packet,
-                    n_params,
-                    reply,
-                    processing_s,
-                    accept_ids,
-                    check_errors,
-                )
             for attempt in range(attempts):
                 if attempt:
                     self.stats.retries += 1

@@ -84,7 +84,7 @@ def reproduce(
         raise CliError(f"--duration {duration:g} s is too short: metrics start after 1 s; use >= 2")
     if noise_deg < 0:
         raise CliError(f"--noise-deg must be >= 0, got {noise_deg:g}")
-    params = load_params(params_path) if params_path else None
+    params = load_params(params_path)
     out = Path(out_dir)
 
     from rich.console import Console
@@ -100,12 +100,16 @@ def reproduce(
         disable=not sys.stderr.isatty(),
         transient=False,
     ) as bar:
+        from ax12lab.experiments.hardware import HW_STEPS, reproduce_hardware
+
+        steps = STEPS if port is None else HW_STEPS
+        where = "the simulator" if port is None else port
+        task = bar.add_task(f"reproducing on {where}", total=len(steps))
+
+        def step_done(name: str) -> None:
+            bar.update(task, advance=1, description=name)
+
         if port is None:
-            task = bar.add_task("reproducing on the simulator", total=len(STEPS))
-
-            def step_done(name: str) -> None:
-                bar.update(task, advance=1, description=name)
-
             results = reproduce_sim(
                 out,
                 truth=params,
@@ -116,13 +120,6 @@ def reproduce(
                 progress=step_done,
             )
         else:
-            from ax12lab.experiments.hardware import HW_STEPS, reproduce_hardware
-
-            task = bar.add_task(f"reproducing on {port}", total=len(HW_STEPS))
-
-            def hw_done(name: str) -> None:
-                bar.update(task, advance=1, description=name)
-
             results = reproduce_hardware(
                 port,
                 out,
@@ -131,7 +128,7 @@ def reproduce(
                 params=params,
                 duration_s=duration,
                 plots=not no_plots,
-                progress=hw_done,
+                progress=step_done,
             )
     report = write_report(results, out)
     if as_json:

@@ -95,6 +95,8 @@ def _advance(
     max_count,
     pwm,
     fc,
+    e_tick,
+    g_tick,
     mode,
     goal,
     vcmd,
@@ -117,13 +119,6 @@ def _advance(
     record,
 ):
     n = q.shape[0]
-    # Per-servo constants of the exact update over one tick.
-    e_tick = np.empty(n)
-    g_tick = np.empty(n)
-    for i in range(n):
-        a = B[i] / A[i]
-        e_tick[i] = math.exp(-a * dt)
-        g_tick[i] = -math.expm1(-a * dt) / a
     for k in range(n_ticks):
         for i in range(n):
             qi = q[i]
@@ -285,6 +280,11 @@ class ServoPlant:
         self._max_count = col("position_max_count")
         self._pwm = col("pwm_levels")
         self._fc = col("coulomb_v")
+        # Constants of the exact update over one tick: exp(-B/A dt) and
+        # (1 - exp(-B/A dt)) / (B/A).
+        a = self._B / self._A
+        self._e_tick = np.exp(-a * self.dt)
+        self._g_tick = -np.expm1(-a * self.dt) / a
 
         self.mode = np.full(self.n, MODE_POSITION, dtype=np.int64)
         self.voltage = np.zeros(self.n)
@@ -359,6 +359,8 @@ class ServoPlant:
             self._max_count,
             self._pwm,
             self._fc,
+            self._e_tick,
+            self._g_tick,
             self.mode,
             self.goal,
             self.voltage,
