@@ -51,12 +51,17 @@ STEP_FROM_RAD = math.radians(140.0)
 
 
 def _poll(bus: Any, servo_id: int, res: float, t0: float, until: float, stop_rad: float | None):
-    """Read Present Position as fast as the bus allows until ``until`` (clock time)."""
+    """Read Present Position as fast as the bus allows until ``until`` (clock time).
+
+    Returns lists of sample times (the midpoint of request and reply, s from
+    ``t0``), angles (rad) and round-trip times (s).
+    """
+    from ax12lab.errors import BusTimeout, CorruptReply
+
     clock = bus.link.clock
     t: list[float] = []
     q: list[float] = []
-    from ax12lab.errors import BusTimeout, CorruptReply
-
+    rt: list[float] = []
     while clock.now() < until:
         t_req = clock.now()
         try:
@@ -66,9 +71,10 @@ def _poll(bus: Any, servo_id: int, res: float, t0: float, until: float, stop_rad
         t_rep = clock.now()
         t.append(0.5 * (t_req + t_rep) - t0)
         q.append(raw * res)
+        rt.append(t_rep - t_req)
         if stop_rad is not None and q[-1] >= stop_rad:
             break
-    return t, q
+    return t, q, rt
 
 
 def _record_step(
@@ -82,14 +88,22 @@ def _record_step(
     """50 ms at rest, then ``command()`` at t = 0, then ``duration_s`` of Present Position.
 
     Returns times (s, t = 0 when the command was sent) and angles (rad).
+    Samples after the command whose round trip took far longer than usual
+    (the host stalled) are dropped: when they were taken is not known to better than that
+    round trip, and a sample at an unknown time is worse than none.
     """
     clock = bus.link.clock
     pre_t0 = clock.now()
-    t_pre, q_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
+    t_pre, q_pre, rt_pre = _poll(bus, servo_id, res, pre_t0, pre_t0 + 0.05, None)
     t0 = clock.now()
     command()
-    t, q = _poll(bus, servo_id, res, t0, t0 + duration_s, stop_rad)
-    return np.asarray([x - (t0 - pre_t0) for x in t_pre] + t), np.asarray(q_pre + q)
+    t, q, rt = _poll(bus, servo_id, res, t0, t0 + duration_s, stop_rad)
+    trips = np.asarray(rt)
+    keep = trips <= 2.0 * np.median(rt_pre + rt) + 0.5e-3
+    # Frames at rest keep whatever their timing: the servo does not move there.
+    times = np.concatenate([np.asarray(t_pre) - (t0 - pre_t0), np.asarray(t)[keep]])
+    angles = np.concatenate([np.asarray(q_pre), np.asarray(q)[keep]])
+    return times, angles
 
 
 def _settle(bus: Any, servo_id: int, goal_raw: int, seconds: float) -> None:
